@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
+    "as_array",
     "as_float_array",
     "check_finite",
     "check_last_axis",
@@ -30,36 +31,48 @@ def is_concrete(x) -> bool:
 def float_dtype(*xs):
     """The floating dtype a computation over `xs` should use.
 
-    Floating inputs keep their precision (float32 in, float32 out; float64 stays float64 when
-    x64 is enabled); integer or Python-number inputs fall back to JAX's default float.
+    Floating arrays keep their precision (float32 in, float32 out; float64 stays float64 when
+    x64 is enabled); Python numbers and weakly typed values never promote an array, and
+    integer-only input falls back to JAX's default float.
     """
-    floats = [x for x in xs if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
-    if not floats:
-        return jnp.result_type(float)
-    return jnp.result_type(*floats)
+    dt = jnp.result_type(*xs)
+    if not jnp.issubdtype(dt, jnp.floating):
+        return jnp.dtype(jnp.result_type(float))
+    return jnp.dtype(dt)
+
+
+def as_array(name: str, x):
+    """`x` as an array (JAX arrays and tracers unchanged, the rest through NumPy), with a clear
+    error for non-numeric input. No device work: validation stays cheap in real-time loops."""
+    if isinstance(x, (jax.Array, np.ndarray)):
+        arr = x
+    elif isinstance(x, (int, float)) and not isinstance(x, bool):
+        return x  # weakly typed: keeps the dtype of the arrays it meets
+    else:
+        try:
+            arr = np.asarray(x)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"{name}: expected a numeric array, got {type(x).__name__}") from err
+    kind = arr.dtype
+    if not (jnp.issubdtype(kind, jnp.floating) or jnp.issubdtype(kind, jnp.integer)
+            or jnp.issubdtype(kind, jnp.bool_)):
+        raise TypeError(f"{name}: expected a real numeric array, got dtype {kind}")
+    if isinstance(arr, np.ndarray) and arr.dtype == np.float64 and not jax.config.jax_enable_x64:
+        arr = arr.astype(np.float32)  # what JAX would do anyway, without its warning
+    return arr
 
 
 def as_float_array(name: str, x, dtype=None):
     """Converts `x` to a floating JAX array, with a clear error for non-numeric input."""
-    if isinstance(x, jax.core.Tracer):
-        arr = x
-    else:
-        try:
-            arr = jnp.asarray(x)
-        except (TypeError, ValueError) as err:
-            raise TypeError(f"{name}: expected a numeric array, got {type(x).__name__}") from err
-    kind = jnp.result_type(arr)
-    if not (jnp.issubdtype(kind, jnp.floating) or jnp.issubdtype(kind, jnp.integer)
-            or jnp.issubdtype(kind, jnp.bool_)):
-        raise TypeError(f"{name}: expected a real numeric array, got dtype {kind}")
+    arr = as_array(name, x)
     if dtype is None:
         dtype = float_dtype(arr)
-    return arr.astype(dtype) if arr.dtype != dtype else arr
+    return jnp.asarray(arr, dtype)
 
 
 def check_last_axis(name: str, x, size: int):
     """Raises ValueError unless `x.shape[-1] == size`."""
-    if x.ndim == 0 or x.shape[-1] != size:
+    if np.ndim(x) == 0 or np.shape(x)[-1] != size:
         raise ValueError(f"{name}: last axis must have size {size}, got shape {tuple(x.shape)}")
     return x
 
@@ -84,4 +97,5 @@ def broadcast_batch(name: str, *shapes):
     try:
         return np.broadcast_shapes(*shapes)
     except ValueError as err:
-        raise ValueError(f"{name}: batch shapes {list(map(tuple, shapes))} do not broadcast") from err
+        shown = list(map(tuple, shapes))
+        raise ValueError(f"{name}: batch shapes {shown} do not broadcast") from err

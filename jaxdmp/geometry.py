@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxdmp import _checks
 
@@ -59,7 +60,7 @@ class Capsule:
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
-        return tuple(jnp.shape(self.radius))
+        return _batch_shape(self)
 
     @property
     def dtype(self):
@@ -80,7 +81,10 @@ class Capsule:
         idx = index if isinstance(index, tuple) else (index,)
         # An Ellipsis would otherwise reach the xyz axis of the endpoints.
         pidx = (*idx, slice(None)) if any(i is Ellipsis for i in idx) else index
-        return Capsule(self.a[pidx], self.b[pidx], self.radius[index])
+        shape = _batch_shape(self)
+        a = jnp.broadcast_to(jnp.asarray(self.a), (*shape, 3))
+        b = jnp.broadcast_to(jnp.asarray(self.b), (*shape, 3))
+        return Capsule(a[pidx], b[pidx], jnp.broadcast_to(jnp.asarray(self.radius), shape)[index])
 
     def transform(self, pose: jax.Array) -> Capsule:
         """Capsules moved by homogeneous transforms `pose` (..., 4, 4) (world <- local)."""
@@ -129,39 +133,47 @@ class Nearest(NamedTuple):
 
 def sphere(center, radius) -> Capsule:
     """A sphere as a zero-length capsule. `center` (..., 3), `radius` (...), metres."""
-    center = _checks.as_float_array("center", center)
+    center = _checks.as_array("center", center)
     return as_capsule(Capsule(center, center, radius), "sphere")
 
 
 def as_capsule(c, name: str = "capsule") -> Capsule:
-    """Validates a Capsule and returns it with arrays of one floating dtype, broadcast.
+    """Validates a Capsule at the Python boundary and returns it with array fields.
 
     Raises TypeError for non-capsules or non-numeric fields, ValueError for a last axis other
     than 3, shapes that do not broadcast, non-finite values or negative radii. Value checks are
-    skipped for tracers so this is safe inside `jit`/`vmap`/`grad`.
+    skipped for tracers so this is safe inside `jit`/`vmap`/`grad`. No device work is done:
+    casting to one dtype and broadcasting happen inside the jitted kernels.
     """
     if not isinstance(c, Capsule):
         raise TypeError(f"{name}: expected a jaxdmp.Capsule, got {type(c).__name__}")
-    dtype = _checks.float_dtype(c.a, c.b, c.radius)
-    a = _checks.as_float_array(f"{name}.a", c.a, dtype)
-    b = _checks.as_float_array(f"{name}.b", c.b, dtype)
-    r = _checks.as_float_array(f"{name}.radius", c.radius, dtype)
+    a = _checks.as_array(f"{name}.a", c.a)
+    b = _checks.as_array(f"{name}.b", c.b)
+    r = _checks.as_array(f"{name}.radius", c.radius)
     _checks.check_last_axis(f"{name}.a", a, 3)
     _checks.check_last_axis(f"{name}.b", b, 3)
-    shape = _checks.broadcast_batch(name, a.shape[:-1], b.shape[:-1], r.shape)
+    _checks.broadcast_batch(name, np.shape(a)[:-1], np.shape(b)[:-1], np.shape(r))
     _checks.check_finite(f"{name}.a", a)
     _checks.check_finite(f"{name}.b", b)
     _checks.check_nonnegative(f"{name}.radius", r)
-    return Capsule(
-        jnp.broadcast_to(a, (*shape, 3)), jnp.broadcast_to(b, (*shape, 3)),
-        jnp.broadcast_to(r, shape),
-    )
+    return Capsule(a, b, r)
 
 
-def _same_dtype(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
-    dtype = jnp.result_type(x.a, y.a)
-    cast = lambda c: jax.tree.map(lambda v: v.astype(dtype), c)  # noqa: E731
-    return cast(x), cast(y)
+def _batch_shape(c: Capsule) -> tuple[int, ...]:
+    return tuple(np.broadcast_shapes(np.shape(c.a)[:-1], np.shape(c.b)[:-1], np.shape(c.radius)))
+
+
+def _prepare(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
+    """Inside jit: one floating dtype for both, each capsule's fields broadcast together."""
+    dtype = _checks.float_dtype(x.a, x.b, x.radius, y.a, y.b, y.radius)
+
+    def fix(c):
+        shape = _batch_shape(c)
+        return Capsule(jnp.broadcast_to(jnp.asarray(c.a, dtype), (*shape, 3)),
+                       jnp.broadcast_to(jnp.asarray(c.b, dtype), (*shape, 3)),
+                       jnp.broadcast_to(jnp.asarray(c.radius, dtype), shape))
+
+    return fix(x), fix(y)
 
 
 # --------------------------------------------------------------------- kernels (pure, jit)
@@ -209,27 +221,43 @@ def _segment_params(p1, d1, p2, d2, tiny_sq):
     def gap(s, t):
         return tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
 
-    # Candidate 1: interior solution of the normal equations (Ericson).
-    den = aa * ee - bb * bb
+    # Every decision below must be robust to rounding: XLA duplicates producers into each
+    # consumer fusion and may round each copy differently (FMA contraction), so a comparison
+    # that sits in rounding noise can come out differently for px.x and px.z. Hence no
+    # threshold is placed near the noise floor of den, and ties go to a deterministic side.
     eps = jnp.finfo(jnp.result_type(aa)).eps
-    parallel = den <= eps * aa * ee
-    s_in = jnp.clip((bb * ff - cc * ee) / jnp.where(parallel, 1.0, den), 0.0, 1.0)
-    s1, t1 = fit(jnp.where(parallel, 0.0, s_in))
-    # Candidate 2: the parallel-branch solution; exact for parallel segments, and the better
-    # one near parallel, where candidate 1's s is dominated by rounding.
+    den = aa * ee - bb * bb
+    noise = 16.0 * eps * aa * ee
+    # Below this band (sin^2(angle) < 4e-5 in float32, 1e-10 in float64; far above the noise
+    # of den) the parallel-branch candidate competes.
+    par_band = jnp.where(eps > 1e-10, 4e-5, 1e-10) * aa * ee
+    # Candidate 1: interior solution of the normal equations (Ericson), clamped and refitted.
+    s_in = jnp.clip((bb * ff - cc * ee) / jnp.where(den > noise, den, 1.0), 0.0, 1.0)
+    s1, t1 = fit(jnp.where(den > noise, s_in, 0.0))
+    # Candidate 2: the parallel branch (s = 0, then refitted): exact for parallel segments.
     s2, t2 = fit(jnp.zeros_like(s_in))
     g1, g2 = gap(s1, t1), gap(s2, t2)
-    take2 = _dot(g2, g2) < _dot(g1, g1)
-    s = jnp.where(take2, s2, s1)
-    t = jnp.where(take2, t2, t1)
-    diff = tuple(jnp.where(take2, g2[i], g1[i]) for i in range(3))
-    return s, t, diff
+    # Near parallel, candidate 1 is taken only when clearly better (a crossing): exact
+    # parallel segments tie, and must resolve the same way in every fusion. The margin is the
+    # rounding noise of |gap|^2, with gap components accurate to ~eps * coordinate magnitude.
+    g_noise = 64.0 * eps * _magnitude(p1, d1, p2, d2)
+    g2_sq = _dot(g2, g2)
+    margin = g_noise * (2.0 * jnp.sqrt(g2_sq) + g_noise)
+    clearly_better = _dot(g1, g1) < g2_sq - margin
+    take1 = (den > par_band) | clearly_better
+    s = jnp.where(take1, s1, s2)
+    t = jnp.where(take1, t1, t2)
+    # Rounding in the normal equations moves (s, t) along the valley by ~eps / sin^2(angle),
+    # which moves the gap by ~eps / sin(angle): the gap's noise amplification, for callers that
+    # must not take a direction from noise.
+    amp_sq = jnp.where(take1, aa * ee / jnp.maximum(den, par_band + tiny_sq), 1.0)
+    return s, t, gap(s, t), amp_sq
 
 
-def _unit_or(v, fallback, tiny_sq):
-    """v / |v| where |v|^2 > tiny_sq, else `fallback` (3-tuples); safe under autodiff."""
+def _unit_or(v, fallback, floor_sq):
+    """v / |v| where |v|^2 > floor_sq, else `fallback` (3-tuples); safe under autodiff."""
     vv = _dot(v, v)
-    ok = vv > tiny_sq
+    ok = vv > floor_sq
     inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, vv, 1.0)), 0.0)
     return tuple(jnp.where(ok, v[i] * inv, fallback[i]) for i in range(3)), ok
 
@@ -240,9 +268,12 @@ def _cross(u, v):
 
 def _fallback_normal(d1, d2, tiny_sq):
     """A deterministic unit normal for when the axes meet: d1 x d2, else a perpendicular of d1
-    (or of d2), else +z."""
+    (or of d2), else +z. A cross product below its rounding floor counts as zero, so nearly
+    collinear axes get the perpendicular, never a direction made of rounding noise."""
     zero, one = jnp.zeros_like(d1[0]), jnp.ones_like(d1[0])
     ez = (zero, zero, one)
+    eps = jnp.finfo(jnp.result_type(d1[0])).eps
+    rel = (64.0 * eps) ** 2
 
     def perpendicular(d):
         # Cross with the coordinate axis least aligned with d (never parallel to it).
@@ -250,10 +281,20 @@ def _fallback_normal(d1, d2, tiny_sq):
         helper = (jnp.where(use_x, one, zero), jnp.where(use_x, zero, one), zero)
         return _cross(d, helper)
 
-    n, _ = _unit_or(perpendicular(d2), ez, tiny_sq)
-    n, _ = _unit_or(perpendicular(d1), n, tiny_sq)
-    n, _ = _unit_or(_cross(d1, d2), n, tiny_sq)
+    aa, ee = _dot(d1, d1), _dot(d2, d2)
+    n, _ = _unit_or(perpendicular(d2), ez, jnp.maximum(rel * ee, tiny_sq))
+    n, _ = _unit_or(perpendicular(d1), n, jnp.maximum(rel * aa, tiny_sq))
+    n, _ = _unit_or(_cross(d1, d2), n, jnp.maximum(rel * aa * ee, tiny_sq))
     return n
+
+
+def _max_abs(v):
+    return jnp.maximum(jnp.maximum(jnp.abs(v[0]), jnp.abs(v[1])), jnp.abs(v[2]))
+
+
+def _magnitude(p1, d1, p2, d2):
+    """Size of the coordinates involved: the scale of their rounding errors."""
+    return _max_abs(p1) + _max_abs(p2) + _max_abs(d1) + _max_abs(d2)
 
 
 def _separation(x: Capsule, y: Capsule) -> Separation:
@@ -264,8 +305,12 @@ def _separation(x: Capsule, y: Capsule) -> Separation:
     p2, q2 = _split(y.a), _split(y.b)
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
-    s, t, diff = _segment_params(p1, d1, p2, d2, tiny_sq)
-    normal, _ = _unit_or(diff, _fallback_normal(d1, d2, tiny_sq), tiny_sq)
+    s, t, diff, amp_sq = _segment_params(p1, d1, p2, d2, tiny_sq)
+    # Below its noise floor the gap has no direction: use the deterministic fallback (for an
+    # interior solution it is d1 x d2, the true common normal up to sign).
+    eps = jnp.finfo(dtype).eps
+    floor_sq = jnp.maximum((64.0 * eps * _magnitude(p1, d1, p2, d2)) ** 2 * amp_sq, tiny_sq)
+    normal, _ = _unit_or(diff, _fallback_normal(d1, d2, tiny_sq), floor_sq)
 
     # Distance by the envelope theorem: stopped (s, t) and a stopped unit normal give the exact
     # gradient wherever the distance is differentiable, and a finite subgradient elsewhere.
@@ -288,7 +333,7 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     p2, q2 = _split(y.a), _split(y.b)
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
-    _, _, diff = _segment_params(p1, d1, p2, d2, tiny_sq)
+    _, _, diff, _ = _segment_params(p1, d1, p2, d2, tiny_sq)
     return jnp.sqrt(_dot(diff, diff)) - x.radius - y.radius
 
 
@@ -317,9 +362,9 @@ def _nearest(x: Capsule, y: Capsule, mask) -> Nearest:
     return Nearest(index, sep, valid)
 
 
-_separation_jit = jax.jit(_separation)
-_pairwise_jit = jax.jit(lambda x, y: _separation(*_expand_pairs(x, y)))
-_nearest_jit = jax.jit(_nearest)
+_separation_jit = jax.jit(lambda x, y: _separation(*_prepare(x, y)))
+_pairwise_jit = jax.jit(lambda x, y: _separation(*_expand_pairs(*_prepare(x, y))))
+_nearest_jit = jax.jit(lambda x, y, mask: _nearest(*_prepare(x, y), mask))
 
 
 # --------------------------------------------------------------------------- public API
@@ -336,16 +381,17 @@ def separation(x: Capsule, y: Capsule) -> Separation:
         (negative is penetration depth), witness points `point_x`, `point_y` (..., 3) on the two
         surfaces, and the unit `normal` (..., 3) from x towards y.
     """
-    x, y = _same_dtype(as_capsule(x, "x"), as_capsule(y, "y"))
-    _checks.broadcast_batch("separation(x, y)", x.batch_shape, y.batch_shape)
+    x, y = as_capsule(x, "x"), as_capsule(y, "y")
+    _checks.broadcast_batch("separation(x, y)", _batch_shape(x), _batch_shape(y))
     return _separation_jit(x, y)
 
 
 def _check_sets(x, y):
-    x, y = _same_dtype(as_capsule(x, "x"), as_capsule(y, "y"))
-    if not x.batch_shape or not y.batch_shape:
+    x, y = as_capsule(x, "x"), as_capsule(y, "y")
+    bx, by = _batch_shape(x), _batch_shape(y)
+    if not bx or not by:
         raise ValueError("x and y need a set axis: shapes (..., N) and (..., M)")
-    _checks.broadcast_batch("x and y leading dims", x.batch_shape[:-1], y.batch_shape[:-1])
+    _checks.broadcast_batch("x and y leading dims", bx[:-1], by[:-1])
     return x, y
 
 
@@ -370,11 +416,11 @@ def nearest(x: Capsule, y: Capsule, mask=None) -> Nearest:
     """
     x, y = _check_sets(x, y)
     if mask is not None:
-        mask = jnp.asarray(mask)
-        if mask.dtype != jnp.bool_:
+        mask = _checks.as_array("mask", mask)
+        if np.ndim(mask) == 0 or mask.dtype != np.bool_:
             raise TypeError(f"mask: expected a bool array, got dtype {mask.dtype}")
-        pair_shape = (*jnp.broadcast_shapes(x.batch_shape[:-1], y.batch_shape[:-1]),
-                      x.batch_shape[-1], y.batch_shape[-1])
+        bx, by = _batch_shape(x), _batch_shape(y)
+        pair_shape = (*np.broadcast_shapes(bx[:-1], by[:-1]), bx[-1], by[-1])
         try:
             jnp.broadcast_shapes(mask.shape, pair_shape)
         except ValueError as err:

@@ -1,0 +1,476 @@
+"""Capsule/sphere signed distances against the enumeration oracle (tests/oracles.py)."""
+
+import zlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import jaxdmp
+from jaxdmp import Capsule
+from tests import oracles
+
+RNG = np.random.default_rng(20261214)
+
+
+def random_capsules(n, rng=RNG, zero_frac=0.0, scale=1.0):
+    a = rng.uniform(-1, 1, (n, 3)) * scale
+    b = a + rng.normal(0, 0.5, (n, 3)) * scale
+    if zero_frac:
+        pt = rng.random(n) < zero_frac
+        b[pt] = a[pt]
+    r = rng.uniform(0, 0.3, n) * scale
+    return a, b, r
+
+
+def check_against_oracle(a1, b1, r1, a2, b2, r2, tol, dtype=np.float64):
+    x = Capsule(*(jnp.asarray(v, dtype) for v in (a1, b1, r1)))
+    y = Capsule(*(jnp.asarray(v, dtype) for v in (a2, b2, r2)))
+    sep = jaxdmp.separation(x, y)
+    assert sep.distance.dtype == dtype
+    want = oracles.capsule_distances(a1, b1, r1, a2, b2, r2)
+    err = np.abs(np.asarray(sep.distance, np.float64) - want)
+    assert np.all(err <= tol), f"max excess {np.max(err - tol)} at {np.argmax(err - tol)}"
+    tol = np.max(tol)
+    # Witness points: on the surfaces, and |py - px| == |distance|.
+    px, py = np.asarray(sep.point_x, np.float64), np.asarray(sep.point_y, np.float64)
+    gap = np.linalg.norm(py - px, axis=-1)
+    np.testing.assert_allclose(gap, np.abs(want), atol=10 * tol)
+    for p, a, b, r in ((px, a1, b1, r1), (py, a2, b2, r2)):
+        on = np.array([float(oracles.point_segment(pi, ai, bi)[1]) for pi, ai, bi in zip(p, a, b)])
+        np.testing.assert_allclose(on, r, atol=10 * tol)
+    n = np.asarray(sep.normal, np.float64)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=10 * tol)
+    return sep
+
+
+# ------------------------------------------------------------------------ exactness
+
+
+def test_random_pairs_float64():
+    a1, b1, r1 = random_capsules(3000)
+    a2, b2, r2 = random_capsules(3000)
+    check_against_oracle(a1, b1, r1, a2, b2, r2, tol=1e-10)
+
+
+def test_random_pairs_with_spheres_float64():
+    a1, b1, r1 = random_capsules(2000, zero_frac=0.3)
+    a2, b2, r2 = random_capsules(2000, zero_frac=0.3)
+    check_against_oracle(a1, b1, r1, a2, b2, r2, tol=1e-10)
+
+
+def test_random_pairs_float32():
+    a1, b1, r1 = random_capsules(3000, zero_frac=0.2)
+    a2, b2, r2 = random_capsules(3000, zero_frac=0.2)
+    # Round the inputs to float32 first so the oracle sees the same shapes.
+    f = lambda v: v.astype(np.float32).astype(np.float64)  # noqa: E731
+    check_against_oracle(*map(f, (a1, b1, r1, a2, b2, r2)), tol=1e-5, dtype=np.float32)
+
+
+def test_dense_search_agrees_with_enumeration():
+    """The enumeration oracle itself, checked by brute force on a subset."""
+    a1, b1, _ = random_capsules(30)
+    a2, b2, _ = random_capsules(30)
+    for i in range(30):
+        exact = float(oracles.segment_segment(a1[i], b1[i], a2[i], b2[i])[0])
+        dense = oracles.dense_segment_distance(a1[i], b1[i], a2[i], b2[i])
+        assert abs(exact - dense) < 1e-9
+
+
+def degenerate_families(rng=RNG):
+    """Named lists of (a1, b1, r1, a2, b2, r2) for every degenerate case of the issue."""
+    fam = {}
+
+    def unit(v):
+        return v / np.linalg.norm(v)
+
+    def rows(n, make):
+        return [make() for _ in range(n)]
+
+    p = lambda: rng.uniform(-1, 1, 3)  # noqa: E731
+    r = lambda: rng.uniform(0, 0.3)  # noqa: E731
+    fam["both zero-length"] = rows(200, lambda: (q := p(), q, r(), w := p(), w, r()))
+    fam["first zero-length"] = rows(200, lambda: (q := p(), q, r(), p(), p(), r()))
+    fam["second zero-length"] = rows(200, lambda: (p(), p(), r(), q := p(), q, r()))
+
+    def parallel(sign, offset_scale):
+        a = p()
+        d = rng.normal(0, 0.6, 3)
+        off = np.cross(d, rng.normal(size=3))
+        off = off / np.linalg.norm(off) * offset_scale * rng.uniform(0, 1)
+        shift = d * rng.uniform(-1.5, 1.5)
+        a2 = a + off + shift
+        return a, a + d, r(), a2, a2 + sign * d * rng.uniform(0.2, 2), r()
+
+    fam["parallel"] = rows(300, lambda: parallel(1, 0.8))
+    fam["anti-parallel"] = rows(300, lambda: parallel(-1, 0.8))
+    fam["collinear overlapping/disjoint"] = rows(300, lambda: parallel(1, 0.0))
+    fam["collinear anti"] = rows(300, lambda: parallel(-1, 0.0))
+
+    def crossing():
+        c = p()
+        d1, d2 = unit(rng.normal(size=3)), unit(rng.normal(size=3))
+        l1, l2 = rng.uniform(0.1, 1, 2)
+        u, v = rng.uniform(0, 1, 2)
+        x = (c - u * l1 * d1, c + (1 - u) * l1 * d1, r())
+        return (*x, c - v * l2 * d2, c + (1 - v) * l2 * d2, r())
+
+    fam["crossing axes"] = rows(300, crossing)
+
+    def coincident():
+        c, rr = p(), r()
+        return c, c, rr, c, c, r()
+
+    fam["coincident centres"] = rows(50, coincident)
+
+    def identical():
+        a, b, rr = p(), p(), r()
+        return a, b, rr, a, b, rr
+
+    fam["identical capsules"] = rows(50, identical)
+
+    def touching():
+        a, b = p(), p()
+        s = rng.uniform(0, 1)
+        q = a + s * (b - a)
+        n = np.cross(b - a, rng.normal(size=3))
+        n = n / np.linalg.norm(n)
+        r1, r2 = r(), r()
+        c = q + n * (r1 + r2)
+        return a, b, r1, c, c, r2
+
+    fam["touching"] = rows(200, touching)
+
+    def deep():
+        a, b, r1, c, _, r2 = touching()
+        return a, b, r1 + 0.5, c, c + rng.normal(0, 0.01, 3), r2 + 0.5
+
+    fam["deep penetration"] = rows(200, deep)
+
+    def near_parallel():
+        a = p()
+        d = unit(rng.normal(size=3))
+        tilt = unit(np.cross(d, rng.normal(size=3)))
+        ang = 10 ** rng.uniform(-4, -1)
+        d2 = np.cos(ang) * d + np.sin(ang) * tilt
+        a2 = a + 0.3 * d + tilt * rng.uniform(-0.05, 0.05)
+        return a, a + d, r(), a2 - 0.5 * d2, a2 + 0.5 * d2, r()
+
+    fam["near-parallel (1e-4..1e-1 rad)"] = rows(300, near_parallel)
+    return fam
+
+
+@pytest.mark.parametrize("name", list(degenerate_families().keys()))
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_degenerate_families(name, dtype):
+    rows = degenerate_families(np.random.default_rng(zlib.crc32(name.encode())))[name]
+    cols = [np.array(c, np.float64) for c in zip(*rows)]
+    if dtype == np.float32:
+        cols = [c.astype(np.float32).astype(np.float64) for c in cols]
+    tol = 1e-10 if dtype == np.float64 else 1e-5
+    if name.startswith("near-parallel"):
+        # Nearly parallel crossing axes are ill-conditioned for the normal equations: the error
+        # bound grows as ~12 eps / angle (documented in geometry.py). Per-row bound.
+        d1, d2 = cols[1] - cols[0], cols[4] - cols[3]
+        cos = np.abs(np.sum(d1 * d2, -1)) / np.linalg.norm(d1, axis=-1) / np.linalg.norm(d2,
+                                                                                     axis=-1)
+        angle = np.arccos(np.clip(cos, 0.0, 1.0))
+        tol = tol + 16 * np.finfo(dtype).eps / np.maximum(angle, 1e-300)
+    check_against_oracle(*cols, tol=tol, dtype=dtype)
+
+
+def test_hand_derived_cases():
+    cases = [
+        # (x, y, distance): sphere-sphere, sphere-capsule, crossing capsules, parallel offset.
+        (Capsule([0.0, 0, 0], [0.0, 0, 0], 0.5), Capsule([3.0, 4, 0], [3.0, 4, 0], 1.0), 3.5),
+        (Capsule([0.0, 0, 0], [2.0, 0, 0], 0.1), Capsule([1.0, 1, 0], [1.0, 1, 0], 0.2), 0.7),
+        (Capsule([0.0, 0, 0], [2.0, 0, 0], 0.1), Capsule([3.0, 1, 0], [3.0, 1, 0], 0.2),
+         np.sqrt(2) - 0.3),
+        (Capsule([-1.0, 0, 0], [1.0, 0, 0], 0.1), Capsule([0.0, -1, 1], [0.0, 1, 1], 0.1), 0.8),
+        (Capsule([-1.0, 0, 0], [1.0, 0, 0], 0.2), Capsule([0.0, -1, 0], [0.0, 1, 0], 0.3), -0.5),
+        (Capsule([0.0, 0, 0], [1.0, 0, 0], 0.0), Capsule([0.5, 0, 2], [3.0, 0, 2], 0.0), 2.0),
+        (Capsule([0.0, 0, 0], [1.0, 0, 0], 0.0), Capsule([3.0, 0, 0], [2.0, 0, 0], 0.5), 0.5),
+    ]
+    for x, y, want in cases:
+        sep = jaxdmp.separation(x, y)
+        assert abs(float(sep.distance) - want) < 1e-14
+
+
+# ------------------------------------------------------------------------ properties
+
+
+def caps(a, b, r):
+    return Capsule(jnp.asarray(a), jnp.asarray(b), jnp.asarray(r))
+
+
+def test_symmetry_swap():
+    a1, b1, r1 = random_capsules(1000, zero_frac=0.2)
+    a2, b2, r2 = random_capsules(1000, zero_frac=0.2)
+    x, y = caps(a1, b1, r1), caps(a2, b2, r2)
+    s_xy, s_yx = jaxdmp.separation(x, y), jaxdmp.separation(y, x)
+    np.testing.assert_allclose(s_xy.distance, s_yx.distance, atol=1e-12)
+    np.testing.assert_allclose(s_xy.point_x, s_yx.point_y, atol=1e-9)
+    np.testing.assert_allclose(s_xy.normal, -s_yx.normal, atol=1e-9)
+
+
+def random_rotation(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+def test_rigid_motion_invariance():
+    a1, b1, r1 = random_capsules(1000, zero_frac=0.2)
+    a2, b2, r2 = random_capsules(1000, zero_frac=0.2)
+    R, t = random_rotation(RNG), RNG.normal(size=3)
+    move = lambda v: v @ R.T + t  # noqa: E731
+    base = jaxdmp.separation(caps(a1, b1, r1), caps(a2, b2, r2))
+    moved = jaxdmp.separation(caps(move(a1), move(b1), r1), caps(move(a2), move(b2), r2))
+    np.testing.assert_allclose(moved.distance, base.distance, atol=1e-12)
+    np.testing.assert_allclose(moved.point_x, move(np.asarray(base.point_x)), atol=1e-9)
+
+
+def test_pose_transform_matches_rigid_motion():
+    a, b, r = random_capsules(50)
+    R, t = random_rotation(RNG), RNG.normal(size=3)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    moved = caps(a, b, r).transform(jnp.asarray(T))
+    np.testing.assert_allclose(moved.a, a @ R.T + t, atol=1e-12)
+    np.testing.assert_allclose(moved.b, b @ R.T + t, atol=1e-12)
+
+
+def test_monotone_in_radius():
+    a1, b1, r1 = random_capsules(500)
+    a2, b2, r2 = random_capsules(500)
+    d0 = jaxdmp.separation(caps(a1, b1, r1), caps(a2, b2, r2)).distance
+    d1 = jaxdmp.separation(caps(a1, b1, r1 + 0.1), caps(a2, b2, r2)).distance
+    np.testing.assert_allclose(d0 - d1, 0.1, atol=1e-12)
+
+
+def test_broadcasting_leading_dims():
+    a, b, r = random_capsules(7)
+    c, _, rs = random_capsules(5)
+    x = caps(a, b, r)[None, :]  # (1, 7)
+    y = jaxdmp.sphere(jnp.asarray(c)[:, None, :], jnp.asarray(rs)[:, None])  # (5, 1)
+    sep = jaxdmp.separation(x, y)
+    assert sep.distance.shape == (5, 7) and sep.point_x.shape == (5, 7, 3)
+    want = np.array([[oracles.capsule_distance(a[j], b[j], r[j], c[i], c[i], rs[i])
+                      for j in range(7)] for i in range(5)])
+    np.testing.assert_allclose(sep.distance, want, atol=1e-12)
+
+
+# ------------------------------------------------------------------------ reductions
+
+
+def test_pairwise_against_oracle():
+    a1, b1, r1 = random_capsules(12, zero_frac=0.3)
+    a2, b2, r2 = random_capsules(9, zero_frac=0.3)
+    sep = jaxdmp.pairwise_separation(caps(a1, b1, r1), caps(a2, b2, r2))
+    assert sep.distance.shape == (12, 9)
+    want = np.array([[oracles.capsule_distance(a1[i], b1[i], r1[i], a2[j], b2[j], r2[j])
+                      for j in range(9)] for i in range(12)])
+    np.testing.assert_allclose(sep.distance, want, atol=1e-12)
+
+
+def test_nearest_with_mask_against_brute_force():
+    B, N, M = 3, 7, 16
+    a1, b1, r1 = (v.reshape(B, N, *v.shape[1:]) for v in random_capsules(B * N))
+    c, _, rs = random_capsules(B * M)
+    c, rs = c.reshape(B, M, 3), rs.reshape(B, M)
+    mask = RNG.random((B, M)) < 0.6
+    mask[2] = False  # a scene with no valid obstacle
+    near = jaxdmp.nearest(caps(a1, b1, r1), jaxdmp.sphere(c, rs), mask=mask[:, None, :])
+    for bi in range(B):
+        for i in range(N):
+            d = np.array([oracles.capsule_distance(a1[bi, i], b1[bi, i], r1[bi, i],
+                                                   c[bi, j], c[bi, j], rs[bi, j])
+                          for j in range(M)])
+            d = np.where(mask[bi], d, np.inf)
+            if np.isfinite(d).any():
+                assert near.valid[bi, i]
+                assert int(near.index[bi, i]) == int(np.argmin(d))
+                assert abs(float(near.separation.distance[bi, i]) - d.min()) < 1e-12
+            else:
+                assert not near.valid[bi, i]
+                assert float(near.separation.distance[bi, i]) == jaxdmp.NO_CONTACT
+    assert np.all(np.isfinite(near.separation.point_x))
+
+
+def test_nearest_gradient_flows_through_winner():
+    a1, b1, r1 = random_capsules(4)
+    c, _, rs = random_capsules(6)
+
+    def total(c):
+        return jnp.sum(jaxdmp.nearest(caps(a1, b1, r1), jaxdmp.sphere(c, rs)).separation.distance)
+
+    g = jax.grad(total)(jnp.asarray(c))
+    eps = 1e-6
+    for j in range(6):
+        for k in range(3):
+            dc = np.zeros_like(c)
+            dc[j, k] = eps
+            fd = (total(jnp.asarray(c + dc)) - total(jnp.asarray(c - dc))) / (2 * eps)
+            assert abs(float(fd) - float(g[j, k])) < 1e-6
+
+
+# ------------------------------------------------------------------------ gradients
+
+
+def flat_distance(params):
+    a1, b1, r1, a2, b2, r2 = params
+    return jaxdmp.separation(Capsule(a1, b1, r1), Capsule(a2, b2, r2)).distance
+
+
+def test_check_grads_random():
+    a1, b1, r1 = random_capsules(64)
+    a2, b2, r2 = random_capsules(64)
+    args = tuple(jnp.asarray(v) for v in (a1, b1, r1, a2, b2, r2))
+    check_grads(lambda *p: flat_distance(p), args, order=1, modes=("fwd", "rev"),
+                atol=1e-6, rtol=1e-6, eps=1e-7)
+
+
+def test_check_grads_spheres():
+    """A zero-length capsule has a kink in its two endpoints taken apart (the closest end
+    switches), so spheres are differentiated through their centre."""
+    c1, _, r1 = random_capsules(64)
+    a2, b2, r2 = random_capsules(64, zero_frac=0.5)
+
+    is_sphere = jnp.asarray(np.all(a2 == b2, -1))[:, None]
+
+    def f(c1, r1, a2, r2):
+        b = jnp.where(is_sphere, a2, b2)  # spheres of y stay spheres when a2 is perturbed
+        return jaxdmp.separation(Capsule(c1, c1, r1), Capsule(a2, b, r2)).distance
+
+    check_grads(f, tuple(jnp.asarray(v) for v in (c1, r1, a2, r2)), order=1,
+                modes=("fwd", "rev"), atol=1e-6, rtol=1e-6, eps=1e-7)
+
+
+def test_witness_point_gradients_match_finite_differences():
+    """Witness points move with (s, t): their derivatives are kept (the field needs them)."""
+    c1, _, r1 = random_capsules(32)
+    a2, b2, r2 = random_capsules(32)
+    c3, _, r3 = random_capsules(32)
+
+    def witness(c1, a2, c3):
+        point_capsule = jaxdmp.separation(Capsule(c1, c1, r1), Capsule(a2, b2, r2))
+        point_point = jaxdmp.separation(Capsule(c1, c1, r1), Capsule(c3, c3, r3))
+        return jnp.concatenate([point_capsule.point_x, point_capsule.point_y,
+                                point_point.point_x, point_point.point_y], axis=-1)
+
+    check_grads(witness, tuple(jnp.asarray(v) for v in (c1, a2, c3)), order=1,
+                modes=("fwd", "rev"), atol=1e-5, rtol=1e-5, eps=1e-7)
+
+
+def corner_cases():
+    z = np.zeros(3)
+    ex, ey = np.array([1.0, 0, 0]), np.array([0.0, 1, 0])
+    return {
+        "coincident spheres": (z, z, 0.1, z, z, 0.2),
+        "identical capsules": (z, ex, 0.1, z, ex, 0.1),
+        "crossing axes": (-ex, ex, 0.1, -ey, ey, 0.1),
+        "parallel overlapping": (z, ex, 0.1, 0.5 * ey, 0.5 * ey + 2 * ex, 0.1),
+        "collinear overlapping": (z, ex, 0.1, 0.5 * ex, 1.5 * ex, 0.1),
+        "touching spheres": (z, z, 0.5, ex, ex, 0.5),
+        "point on segment": (z, 2 * ex, 0.0, ex, ex, 0.0),
+        "zero radii, zero length, same point": (z, z, 0.0, z, z, 0.0),
+    }
+
+
+@pytest.mark.parametrize("name", list(corner_cases().keys()))
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_gradients_finite_at_corners(name, dtype):
+    args = tuple(jnp.asarray(v, dtype) for v in corner_cases()[name])
+
+    def outputs(*p):
+        sep = jaxdmp.separation(Capsule(*p[:3]), Capsule(*p[3:]))
+        return sep.distance + jnp.sum(sep.point_x + sep.point_y + sep.normal)
+
+    vals = outputs(*args)
+    grads_rev = jax.grad(outputs, argnums=tuple(range(6)))(*args)
+    grads_fwd = jax.jacfwd(outputs, argnums=tuple(range(6)))(*args)
+    for g in (vals, *grads_rev, *grads_fwd):
+        assert np.all(np.isfinite(np.asarray(g)))
+    d = float(jaxdmp.separation(Capsule(*args[:3]), Capsule(*args[3:])).distance)
+    want = oracles.capsule_distance(*corner_cases()[name])
+    assert abs(d - want) < (1e-12 if dtype == np.float64 else 1e-6)
+
+
+def test_distance_gradient_is_unit_normal_away_from_contact():
+    """d distance / d (sphere centre) is the unit normal: a hand-derived identity."""
+    a1, b1, r1 = random_capsules(50)
+    c, _, rs = random_capsules(50)
+    g = jax.grad(lambda c: jnp.sum(jaxdmp.separation(caps(a1, b1, r1),
+                                                     jaxdmp.sphere(c, rs)).distance))(
+        jnp.asarray(c))
+    sep = jaxdmp.separation(caps(a1, b1, r1), jaxdmp.sphere(jnp.asarray(c), rs))
+    np.testing.assert_allclose(g, sep.normal, atol=1e-12)
+
+
+def test_jit_vmap_grad_compose():
+    a1, b1, r1 = random_capsules(8)
+    a2, b2, r2 = random_capsules(8)
+    f = jax.jit(jax.vmap(lambda a, b, r, c, d, s: jaxdmp.separation(
+        Capsule(a, b, r), Capsule(c, d, s)).distance))
+    out = f(*(jnp.asarray(v) for v in (a1, b1, r1, a2, b2, r2)))
+    np.testing.assert_allclose(out, oracles.capsule_distances(a1, b1, r1, a2, b2, r2),
+                               atol=1e-12)
+
+
+# ------------------------------------------------------------------------ dtypes and errors
+
+
+def test_float32_in_float32_out():
+    x = Capsule(jnp.zeros(3, jnp.float32), jnp.ones(3, jnp.float32), jnp.float32(0.1))
+    y = jaxdmp.sphere(jnp.ones(3, jnp.float32) * 2, 0.1)  # Python radius must not promote
+    sep = jaxdmp.separation(x, y)
+    for v in sep:
+        assert v.dtype == jnp.float32
+    near = jaxdmp.nearest(x[None], y[None])
+    assert near.separation.distance.dtype == jnp.float32
+
+
+@pytest.mark.parametrize(
+    "x, y, err, match",
+    [
+        (Capsule(np.zeros(2), np.zeros(2), 0.1), Capsule(np.zeros(3), np.zeros(3), 0.1),
+         ValueError, "x.a: last axis must have size 3"),
+        (Capsule(np.zeros(3), np.zeros(3), -0.1), Capsule(np.zeros(3), np.zeros(3), 0.1),
+         ValueError, "x.radius: values must be non-negative"),
+        (Capsule(np.zeros(3), np.zeros(3), 0.1), Capsule(np.zeros(3), np.zeros(3), np.nan),
+         ValueError, "y.radius: values must be finite"),
+        (Capsule(np.zeros(3), np.array([np.inf, 0, 0]), 0.1),
+         Capsule(np.zeros(3), np.zeros(3), 0.1), ValueError, "x.b: values must be finite"),
+        (Capsule(np.zeros((4, 3)), np.zeros((5, 3)), 0.1),
+         Capsule(np.zeros(3), np.zeros(3), 0.1), ValueError, "do not broadcast"),
+        (Capsule(np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(4)),
+         Capsule(np.zeros((5, 3)), np.zeros((5, 3)), np.zeros(5)), ValueError, "broadcast"),
+        (Capsule(["a", "b", "c"], np.zeros(3), 0.1), Capsule(np.zeros(3), np.zeros(3), 0.1),
+         TypeError, "x.a"),
+        ("not a capsule", Capsule(np.zeros(3), np.zeros(3), 0.1), TypeError, "x: expected"),
+    ],
+)
+def test_bad_input_raises(x, y, err, match):
+    with pytest.raises(err, match=match):
+        jaxdmp.separation(x, y)
+
+
+def test_bad_mask_raises():
+    x = Capsule(np.zeros((7, 3)), np.ones((7, 3)), np.full(7, 0.1))
+    y = jaxdmp.sphere(np.zeros((16, 3)), np.full(16, 0.1))
+    with pytest.raises(TypeError, match="mask"):
+        jaxdmp.nearest(x, y, mask=np.ones(16))
+    with pytest.raises(ValueError, match="mask"):
+        jaxdmp.nearest(x, y, mask=np.ones(15, bool))
+    with pytest.raises(ValueError, match="set axis"):
+        jaxdmp.nearest(x[0], y)
+
+
+def test_validation_skips_tracers():
+    """Inside jit the value checks must not run (and must not fail)."""
+    x = Capsule(jnp.zeros(3), jnp.ones(3), jnp.asarray(0.1))
+    f = jax.jit(lambda r: jaxdmp.separation(x, jaxdmp.sphere(jnp.full(3, 2.0), r)).distance)
+    assert abs(float(f(0.5)) - (np.sqrt(3.0) - 0.6)) < 1e-12
+    g = jax.grad(lambda r: jaxdmp.separation(x, jaxdmp.sphere(jnp.full(3, 2.0), r)).distance)
+    assert float(g(0.5)) == -1.0
