@@ -24,8 +24,11 @@ __all__ = [
 
 
 def is_concrete(x) -> bool:
-    """True when `x` holds values we can inspect (not a tracer inside jit/vmap/grad)."""
-    return not isinstance(x, jax.core.Tracer)
+    """True when `x` holds values we can inspect here: not a tracer inside jit/vmap/grad, and
+    not an array spread over other processes (multi-host sharding)."""
+    if isinstance(x, jax.core.Tracer):
+        return False
+    return not (isinstance(x, jax.Array) and not x.is_fully_addressable)
 
 
 def float_dtype(*xs):

@@ -1,0 +1,177 @@
+"""The Hoffmann et al. (2009) steering term for DMP obstacle avoidance.
+
+    p(x, v) = gamma * sum_i R_i v phi_i exp(-beta phi_i)            (seed eqs. 4-5)
+
+phi_i is the angle between the velocity v and a_i = o_i - x (the vector to obstacle point i);
+R_i rotates by pi/2 about a_i x v. No rotation matrix is built: R_i v = -|v| unit(a_perp_i)
+with a_perp_i the component of a_i perpendicular to v, so
+
+    p(x, v) = -gamma |v| sum_i unit(a_perp_i) phi_i exp(-beta phi_i) [exp(-k |a_i|)]
+
+in any dimension >= 2, phi_i = atan2(|a_perp_i|, a_i . unit(v)) (not arccos: finite gradients
+at phi = 0 and pi). The term steers v away from the side the obstacle is on, in 2D too (no
+fixed "+pi/2" rotation, whose sign is wrong for obstacles on one side).
+
+Units: x, obstacle points in metres; v is the DMP's velocity variable (for a DMP with
+tau x' = v it is tau times the time derivative of x); the result has the units of
+tau v' in the DMP, i.e. it is the coupling term `p` added inside the transformation system.
+
+Corner cases (all finite, values and gradients, by "double where"):
+- v = 0: p = 0 (the term is proportional to |v|).
+- obstacle exactly ahead (a parallel to v): p = 0, and the gradient is the true one: the
+  product unit(a_perp) phi = a_perp * (phi / |a_perp|) is smooth there, and phi / |a_perp| is
+  evaluated by its limit 1 / cos(phi) -> 1 (on the unit sphere) when |a_perp| vanishes. This
+  is an unstable equilibrium: a perfectly symmetric set-up is never steered.
+- obstacle exactly behind (a antiparallel to v) or exactly at x: the steering direction is
+  undefined (a genuine discontinuity); the contribution is 0.
+- masked obstacles contribute exactly 0 and get zero gradients.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdmp import _checks
+
+__all__ = [
+    "BETA_PYDMP",
+    "GAMMA_PYDMP",
+    "GAMMA_SEED",
+    "steering_acceleration",
+]
+
+# Published defaults: gamma = 1000, beta = 20 / pi in a widely used Python DMP library
+# (movement_primitives' CouplingTermObstacleAvoidance2D/3D); the seed used gamma = 35 (Fig. 4).
+GAMMA_PYDMP = 1000.0
+BETA_PYDMP = 20.0 / math.pi
+GAMMA_SEED = 35.0
+
+
+def _tiny(dtype) -> float:
+    """Length (metres, or dimensionless for unit vectors) below which a vector counts as zero.
+
+    Far below any physical scale, yet 1 / tiny^2 cannot overflow in gradients.
+    """
+    return 1e-10 if jnp.finfo(dtype).bits <= 32 else 1e-20
+
+
+def _dot(u, w):
+    out = u[0] * w[0]
+    for i in range(1, len(u)):
+        out = out + u[i] * w[i]
+    return out
+
+
+def _steering(x, v, obstacle_points, gamma, beta, decay, mask):
+    """Kernel. x, v (..., n); obstacle_points (..., O, n); gamma, beta, decay (...);
+    decay may be None (no distance weight); mask (..., O) bool or None. Returns (..., n)."""
+    n = x.shape[-1]
+    tiny = _tiny(x.dtype)
+    tiny_sq = tiny * tiny
+    # Component arrays: xs[i] (..., 1) against obstacle components (..., O).
+    xs = tuple(x[..., i, None] for i in range(n))
+    vs = tuple(v[..., i, None] for i in range(n))
+    a = tuple(obstacle_points[..., i] - xs[i] for i in range(n))
+
+    vv = _dot(vs, vs)
+    has_v = vv > tiny_sq
+    inv_speed = jnp.where(has_v, jax.lax.rsqrt(jnp.where(has_v, vv, 1.0)), 0.0)
+    speed = vv * inv_speed  # |v|, exactly 0 (zero gradient) when v = 0
+    u = tuple(c * inv_speed for c in vs)
+
+    aa = _dot(a, a)
+    has_a = aa > tiny_sq
+    inv_dist = jnp.where(has_a, jax.lax.rsqrt(jnp.where(has_a, aa, 1.0)), 0.0)
+    dist = aa * inv_dist
+    ah = tuple(c * inv_dist for c in a)  # unit(a); phi and the direction are scale-free
+
+    cos_phi = _dot(ah, u)
+    perp = tuple(ah[i] - cos_phi * u[i] for i in range(n))  # a_perp / |a|, length sin(phi)
+    rr = _dot(perp, perp)
+    has_r = rr > tiny_sq
+    sin_phi = jnp.where(has_r, jnp.sqrt(jnp.where(has_r, rr, 1.0)), 0.0)
+    valid = has_a & has_v
+    phi = jnp.arctan2(jnp.where(valid, sin_phi, 1.0), jnp.where(valid, cos_phi, 0.0))
+    # phi / sin(phi): direct where sin(phi) is resolvable; its limit 1 / cos(phi) ahead
+    # (a smooth function there, so the gradient stays exact); 0 behind or at x (undefined).
+    ahead = valid & ~has_r & (cos_phi > 0.0)
+    ratio = jnp.where(
+        has_r & valid, phi / jnp.where(has_r, sin_phi, 1.0),
+        jnp.where(ahead, 1.0 / jnp.where(ahead, cos_phi, 1.0), 0.0))
+    weight = ratio * jnp.exp(-beta[..., None] * phi)
+    if decay is not None:  # None: a concrete 0, where exp(-0 d) == 1 would cost an exp
+        weight = weight * jnp.exp(-decay[..., None] * dist)
+    keep = valid & (has_r | ahead)
+    if mask is not None:
+        keep = keep & mask
+    weight = jnp.where(keep, weight, 0.0)
+    scale = -gamma * speed[..., 0]
+    return jnp.stack([scale * jnp.sum(perp[i] * weight, axis=-1) for i in range(n)], axis=-1)
+
+
+_steering_jit = jax.jit(_steering)
+
+
+def steering_acceleration(x, v, obstacle_points, gamma, beta, mask=None, distance_decay=0.0):
+    """The Hoffmann steering term p(x, v), summed over obstacle points.
+
+    Args:
+        x: (..., n) controlled point, metres; n >= 2 (3 for the arm, 2 for planar plots).
+        v: (..., n) its DMP velocity variable (tau * dx/dt for a DMP with tau x' = v).
+        obstacle_points: (..., O, n) obstacle points, metres: centres of point obstacles, or
+            the closest points of volumetric obstacles (from the distance kernel).
+        gamma: gain, scalar or array broadcastable to the batch shape (...); differentiable.
+            Any finite value: a negative gamma steers towards the points (kept legal so that
+            gradient-based tuning is not fenced in at 0).
+        beta: angular decay, 1/radian, >= 0, scalar or broadcastable to (...); differentiable.
+        mask: optional bool (..., O), True where an obstacle counts (padded obstacle sets).
+            Masked obstacles contribute exactly 0 with zero gradients.
+        distance_decay: k >= 0, 1/metre, scalar or broadcastable to (...): extra smooth weight
+            exp(-k |o - x|) per obstacle (the published term does not decay with distance).
+            The default 0 is the published term (the weight is skipped).
+
+    Returns:
+        (..., n) the acceleration term p, in the units of tau v' (see module docstring), of
+        the floating dtype of x, v and obstacle_points (float32 stays float32).
+
+    Raises:
+        TypeError: non-numeric input or a non-bool mask.
+        ValueError: mismatched last axes, n < 2, shapes that do not broadcast, non-finite
+            values, beta < 0 or distance_decay < 0 (value checks skipped under tracing).
+    """
+    dtype = _checks.float_dtype(x, v, obstacle_points)
+    x = _checks.as_float_array("x", x, dtype)
+    v = _checks.as_float_array("v", v, dtype)
+    pts = _checks.as_float_array("obstacle_points", obstacle_points, dtype)
+    gamma = _checks.as_float_array("gamma", gamma, dtype)
+    beta = _checks.as_float_array("beta", beta, dtype)
+    decay = _checks.as_float_array("distance_decay", distance_decay, dtype)
+    if x.ndim == 0 or x.shape[-1] < 2:
+        raise ValueError(f"x: last axis must have size >= 2, got shape {tuple(x.shape)}")
+    n = x.shape[-1]
+    _checks.check_last_axis("v", v, n)
+    _checks.check_last_axis("obstacle_points", pts, n)
+    if pts.ndim < 2:
+        raise ValueError(f"obstacle_points: expected shape (..., O, {n}), got {tuple(pts.shape)}")
+    n_obstacles = pts.shape[-2]
+    shapes = [x.shape[:-1], v.shape[:-1], pts.shape[:-2], gamma.shape, beta.shape, decay.shape]
+    if mask is not None:
+        mask = mask if isinstance(mask, jax.core.Tracer) else jnp.asarray(mask)
+        if mask.dtype != jnp.bool_:
+            raise TypeError(f"mask: expected a bool array, got dtype {mask.dtype}")
+        if mask.ndim == 0 or mask.shape[-1] not in (1, n_obstacles):
+            raise ValueError(f"mask: expected shape (..., {n_obstacles}), got {tuple(mask.shape)}")
+        shapes.append(mask.shape[:-1])
+    _checks.broadcast_batch("steering_acceleration", *shapes)
+    for name, arr in (("x", x), ("v", v), ("obstacle_points", pts), ("gamma", gamma)):
+        _checks.check_finite(name, arr)
+    _checks.check_nonnegative("beta", beta)
+    _checks.check_nonnegative("distance_decay", decay)
+    if _checks.is_concrete(decay) and not bool(np.any(np.asarray(decay))):
+        decay = None  # the published term; skips an exp per obstacle
+    # The kernel broadcasts every argument against the others (no copies here).
+    return _steering_jit(x, v, pts, gamma, beta, decay, mask)
