@@ -282,8 +282,9 @@ def _fallback_normal(d1, d2, tiny_sq):
         return _cross(d, helper)
 
     aa, ee = _dot(d1, d1), _dot(d2, d2)
-    n, _ = _unit_or(perpendicular(d2), ez, jnp.maximum(rel * ee, tiny_sq))
-    n, _ = _unit_or(perpendicular(d1), n, jnp.maximum(rel * aa, tiny_sq))
+    use1 = aa > tiny_sq  # a perpendicular of the first axis, else of the second
+    d = tuple(jnp.where(use1, d1[i], d2[i]) for i in range(3))
+    n, _ = _unit_or(perpendicular(d), ez, jnp.maximum(rel * jnp.where(use1, aa, ee), tiny_sq))
     n, _ = _unit_or(_cross(d1, d2), n, jnp.maximum(rel * aa * ee, tiny_sq))
     return n
 
@@ -327,14 +328,54 @@ def _separation(x: Capsule, y: Capsule) -> Separation:
 
 
 def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
-    """Signed distance only (no witnesses), for reductions; values only, no gradient use."""
+    """Signed distance only, for choosing the nearest pair (values, never differentiated).
+
+    The lean form of `_segment_params`: the interior candidate alone, with the parallel
+    branch only where den is in rounding noise (exact for parallel segments). For nearly
+    parallel segments the value may exceed the true distance by ~eps / angle (a valid pair
+    either way); the winner is then recomputed exactly by `_separation`.
+    """
     tiny_sq = _tiny_length(x.dtype) ** 2
     p1, q1 = _split(x.a), _split(x.b)
     p2, q2 = _split(y.a), _split(y.b)
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
-    _, _, diff, _ = _segment_params(p1, d1, p2, d2, tiny_sq)
-    return jnp.sqrt(_dot(diff, diff)) - x.radius - y.radius
+    r = tuple(p1[i] - p2[i] for i in range(3))
+    aa, ee, bb = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
+    cc, ff = _dot(d1, r), _dot(d2, r)
+    deg1, deg2 = aa <= tiny_sq, ee <= tiny_sq
+    inv_a = jnp.where(deg1, 0.0, 1.0 / jnp.where(deg1, 1.0, aa))
+    inv_e = jnp.where(deg2, 0.0, 1.0 / jnp.where(deg2, 1.0, ee))
+    den = aa * ee - bb * bb
+    ok = den > 16.0 * jnp.finfo(x.dtype).eps * aa * ee
+    s = jnp.where(ok, jnp.clip((bb * ff - cc * ee) / jnp.where(ok, den, 1.0), 0.0, 1.0), 0.0)
+    t = jnp.where(deg2, 0.0, (bb * s + ff) * inv_e)
+    s = jnp.where((t < 0.0) | deg2, jnp.clip(-cc * inv_a, 0.0, 1.0),
+                  jnp.where(t > 1.0, jnp.clip((bb - cc) * inv_a, 0.0, 1.0), s))
+    s, t = jnp.where(deg1, 0.0, s), jnp.clip(t, 0.0, 1.0)
+    gap = tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
+    return jnp.sqrt(_dot(gap, gap)) - x.radius - y.radius
+
+
+def _argmin_last(d):
+    """(argmin, min) over the last axis by a pairwise tournament of elementwise selects.
+
+    XLA on CPU lowers `jnp.argmin` to a variadic reduction that does not vectorise (4x the
+    cost of the whole distance kernel here); log2(M) rounds of `where` do. Ties keep the lower
+    index, like `jnp.argmin`.
+    """
+    n = d.shape[-1]
+    idx = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), d.shape)
+    while n > 1:
+        if n % 2:
+            d = jnp.concatenate([d, jnp.full((*d.shape[:-1], 1), jnp.inf, d.dtype)], axis=-1)
+            idx = jnp.concatenate([idx, jnp.zeros((*idx.shape[:-1], 1), jnp.int32)], axis=-1)
+            n += 1
+        take = d[..., 1::2] < d[..., 0::2]
+        d = jnp.where(take, d[..., 1::2], d[..., 0::2])
+        idx = jnp.where(take, idx[..., 1::2], idx[..., 0::2])
+        n //= 2
+    return idx[..., 0], d[..., 0]
 
 
 def _expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
@@ -349,13 +390,15 @@ def _nearest(x: Capsule, y: Capsule, mask) -> Nearest:
     d_all = jax.lax.stop_gradient(_pair_distance(xe, ye))  # (..., N, M)
     if mask is not None:
         d_all = jnp.where(mask, d_all, jnp.inf)
-    index = jnp.argmin(d_all, axis=-1).astype(jnp.int32)  # (..., N)
-    valid = jnp.isfinite(jnp.take_along_axis(d_all, index[..., None], axis=-1)[..., 0])
-    # Recompute only the winners, with witnesses and gradients.
+    index, d_min = _argmin_last(d_all)  # (..., N)
+    valid = jnp.isfinite(d_min)
+    # Recompute only the winners, with witnesses and gradients. One packed gather: each
+    # consumer of `index` would otherwise get its own copy of the all-pairs kernel.
     lead = index.shape[:-1]
-    gather = lambda v: jnp.take_along_axis(  # noqa: E731
-        jnp.broadcast_to(v, (*lead, *v.shape[-2:])), index[..., None], axis=-2)
-    y_near = Capsule(gather(y.a), gather(y.b), gather(y.radius[..., None])[..., 0])
+    packed = jnp.concatenate([y.a, y.b, y.radius[..., None]], axis=-1)  # (..., M, 7)
+    packed = jnp.broadcast_to(packed, (*lead, *packed.shape[-2:]))
+    win = jnp.take_along_axis(packed, index[..., None], axis=-2)  # (..., N, 7)
+    y_near = Capsule(win[..., 0:3], win[..., 3:6], win[..., 6])
     sep = _separation(x, y_near)
     far = jnp.asarray(NO_CONTACT, sep.distance.dtype)
     sep = sep._replace(distance=jnp.where(valid, sep.distance, far))

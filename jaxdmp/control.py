@@ -1,0 +1,310 @@
+"""One control step: DMP + steering field + damped least squares + whole-arm avoidance.
+
+The seed's controller (sections II.B, II.D, III) as pure functions over batches: the end
+effector follows a Cartesian DMP whose coupling term is the Hoffmann steering field of the
+closest obstacle points; its velocity is mapped to joint velocities by damped least squares;
+optionally every link's nearest-obstacle point is pushed away through its point Jacobian in
+the null space of the end-effector task (the seed's future work; Maciejewski & Klein 1985);
+joint velocity limits are met by uniform scaling, revolute position limits by clamping; the
+simulator integrates kinematically, q <- q + qdot dt.
+
+The DMP is integrated by semi-implicit Euler, except the steering term: it is perpendicular to
+the velocity, so it is applied as the exact rotation it describes (|v| unchanged), which keeps
+the integration stable for any gamma and beta.
+
+The same step serves a free Cartesian point (no arm), for fast experiments and tuning.
+Shapes: a batch of scenes (...), A arms per scene, L links, O obstacles, dof joints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdmp import _checks
+from jaxdmp.dmp import DMP, DMPState, _acceleration
+from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering
+from jaxdmp.geometry import NO_CONTACT, Capsule, _nearest, _separation
+from jaxdmp.monitor import Obstacles
+
+__all__ = [
+    "ArmState",
+    "ControlConfig",
+    "Gains",
+    "StepRecord",
+    "arm_step",
+    "gains",
+    "point_step",
+]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """Differentiable gains of the controller; each broadcastable to the scene batch (...).
+
+    Attributes:
+        gamma: steering gain (seed eq. 5), in the units of tau v' per (m / s).
+        beta: steering angular decay, 1/rad, >= 0.
+        distance_decay: optional smooth distance weight exp(-k d) of the steering term, 1/m
+            (0 = the published term).
+        repulsion: whole-arm avoidance speed at zero clearance, m/s.
+        margin: clearance below which links are pushed away, m.
+    """
+
+    gamma: jax.Array
+    beta: jax.Array
+    distance_decay: jax.Array
+    repulsion: jax.Array
+    margin: jax.Array
+
+
+def gains(gamma=GAMMA_SEED, beta=BETA_PYDMP, distance_decay=0.0, repulsion=1.0, margin=0.15,
+          dtype=None) -> Gains:
+    """Gains with the seed's gamma = 35 and the published beta = 20 / pi by default."""
+    values = dict(gamma=gamma, beta=beta, distance_decay=distance_decay, repulsion=repulsion,
+                  margin=margin)
+    dtype = dtype or _checks.float_dtype(*[_checks.as_array(k, v) for k, v in values.items()])
+    arrays = {}
+    for k, v in values.items():
+        arr = _checks.check_finite(k, _checks.as_float_array(k, v, dtype))
+        if k != "gamma":
+            _checks.check_nonnegative(k, arr)
+        arrays[k] = arr
+    if _checks.is_concrete(arrays["margin"]) and bool(np.any(np.asarray(arrays["margin"]) <= 0)):
+        raise ValueError("margin: must be > 0")
+    return Gains(**arrays)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlConfig:
+    """Static configuration of the controller (a change recompiles).
+
+    Attributes:
+        whole_arm: push every link away from its nearest obstacle in the null space of the
+            end-effector task; False is the seed's end-effector-only avoidance.
+        damping: damped-least-squares lambda, metres (keeps singular Jacobians finite).
+        ee_radius: radius of the controlled point for its distances, metres.
+        other_arms: the links of the other arms of a scene count as obstacles.
+        remat: recompute each step in the backward pass (memory O(steps) carries only).
+    """
+
+    whole_arm: bool = True
+    damping: float = 0.05
+    ee_radius: float = 0.0
+    other_arms: bool = True
+    remat: bool = True
+
+
+class ArmState(NamedTuple):
+    """State of A arms per scene.
+
+    Attributes:
+        q: (..., A, dof) joint positions, rad (m for prismatic joints).
+        v: (..., A, 3) the end-effector DMP's scaled velocity tau dx/dt, m.
+        s: (..., A) DMP phase.
+    """
+
+    q: jax.Array
+    v: jax.Array
+    s: jax.Array
+
+
+class StepRecord(NamedTuple):
+    """What one step measured (the rollout stacks these over time).
+
+    Attributes:
+        x: (..., [A,] 3) controlled point after the step, m.
+        v: (..., [A,] 3) scaled DMP velocity after the step, m.
+        q, qdot: (..., A, dof) joints after the step and the commanded rates (None: point).
+        field: (..., [A,] 3) steering term p applied in the step.
+        clearance: (..., [A]) smallest signed distance of the arm (every link, the other
+            arms included) or of the point to any obstacle before the step, m.
+    """
+
+    x: jax.Array
+    v: jax.Array
+    q: jax.Array | None
+    qdot: jax.Array | None
+    field: jax.Array
+    clearance: jax.Array
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _solve_spd3(m, b):
+    """m^-1 b for symmetric positive definite 3x3 m (..., 3, 3), b (..., 3): adjugate form,
+    fusable and exact enough for DLS (m has eigenvalues >= lambda^2)."""
+    a, bb, c = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    d, e, f = m[..., 1, 1], m[..., 1, 2], m[..., 2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - bb * f, bb * e - c * d
+    c11, c12, c22 = a * f - c * c, bb * c - a * e, a * d - bb * bb
+    det = a * c00 + bb * c01 + c * c02
+    inv = 1.0 / det
+    x0, x1, x2 = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([(c00 * x0 + c01 * x1 + c02 * x2) * inv,
+                      (c01 * x0 + c11 * x1 + c12 * x2) * inv,
+                      (c02 * x0 + c12 * x1 + c22 * x2) * inv], axis=-1)
+
+
+def _dls(jac, xdot, damping):
+    """Damped least squares J^T (J J^T + lambda^2 I)^-1 xdot; jac (..., 3, dof)."""
+    jjt = jnp.einsum("...in,...jn->...ij", jac, jac) + damping**2 * jnp.eye(3, dtype=jac.dtype)
+    return jnp.einsum("...in,...i->...n", jac, _solve_spd3(jjt, xdot))
+
+
+def _closest_points(x, radius, caps: Capsule, mask):
+    """Closest points of every obstacle to the point x (..., 3): (points (..., O, 3),
+    distances (..., O) with NO_CONTACT where masked)."""
+    pt = Capsule(x[..., None, :], x[..., None, :], jnp.full(x.shape[:-1] + (1,), radius,
+                                                            x.dtype))
+    sep = _separation(pt, caps)
+    far = jnp.asarray(NO_CONTACT, x.dtype)
+    return sep.point_y, jnp.where(mask, sep.distance, far)
+
+
+def _obstacles_for_arms(obs: Obstacles, caps: Capsule, other_arms: bool):
+    """Per arm the obstacles it must avoid: the scene's obstacles and, optionally, every link
+    of the other arms. Returns capsules (..., A, O') and mask (..., A, O')."""
+    dtype = caps.radius.dtype
+    n_arms, n_links = caps.radius.shape[-2:]
+    lead = caps.radius.shape[:-2]
+    o = jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.capsules)
+    o_shape = (*jnp.broadcast_shapes(lead, obs.mask.shape[:-1]), n_arms, obs.mask.shape[-1])
+    o = Capsule(jnp.broadcast_to(o.a[..., None, :, :], (*o_shape, 3)),
+                jnp.broadcast_to(o.b[..., None, :, :], (*o_shape, 3)),
+                jnp.broadcast_to(o.radius[..., None, :], o_shape))
+    mask = jnp.broadcast_to(obs.mask[..., None, :], o_shape)
+    if not (other_arms and n_arms > 1):
+        return o, mask
+    shape = (*o_shape[:-1], n_arms * n_links)
+    flat = Capsule(
+        jnp.broadcast_to(caps.a.reshape(*lead, 1, n_arms * n_links, 3), (*shape, 3)),
+        jnp.broadcast_to(caps.b.reshape(*lead, 1, n_arms * n_links, 3), (*shape, 3)),
+        jnp.broadcast_to(caps.radius.reshape(*lead, 1, n_arms * n_links), shape))
+    owner = np.repeat(np.arange(n_arms), n_links)
+    other = jnp.asarray(owner[None, :] != np.arange(n_arms)[:, None])  # (A, A*L)
+    both = jax.tree.map(lambda u, w: jnp.concatenate([u, w], axis=-2 if u.ndim > len(shape)
+                                                     else -1), o, flat)
+    return both, jnp.concatenate([mask, jnp.broadcast_to(other, shape)], axis=-1)
+
+
+def _turn(v, accel, dt):
+    """v after dt under an acceleration `accel` perpendicular to it, as an exact rotation.
+
+    The steering term is perpendicular to v (R v with R a quarter turn), so it only turns v,
+    at the rate |accel| / |v|. Integrating it as a rotation keeps |v| unchanged; an explicit
+    Euler step would grow |v| by sqrt(1 + (dt |accel| / |v|)^2) per step and overflow for large
+    gamma / beta (e.g. gamma = 1000, beta = 1, dt = 0.01 s reached inf in ~75 steps).
+    v, accel (..., 3); returns (..., 3). Zero speed or zero accel: v unchanged.
+    """
+    tiny = 1e-30 if v.dtype == jnp.float64 else 1e-18
+    vv = jnp.sum(v * v, axis=-1, keepdims=True)
+    aa = jnp.sum(accel * accel, axis=-1, keepdims=True)
+    ok = (vv > tiny) & (aa > tiny)
+    speed = jnp.sqrt(jnp.where(ok, vv, 1.0))
+    amag = jnp.sqrt(jnp.where(ok, aa, 1.0))
+    angle = dt * amag / speed
+    turned = v * jnp.cos(angle) + (speed / amag) * accel * jnp.sin(angle)
+    return jnp.where(ok, turned, v)
+
+
+def _ramp(z):
+    """0 below 0, z^2 above: a C1 onset of the repulsion (smooth for gradient tuning)."""
+    return jnp.square(jnp.maximum(z, 0.0))
+
+
+# --------------------------------------------------------------------------- steps
+
+
+def point_step(dmp: DMP, g: Gains, state: DMPState, goal, x0, obs: Obstacles, dt,
+               config: ControlConfig):
+    """A free Cartesian point: steering from the obstacles' closest points, one DMP step.
+
+    state: DMPState x, v (..., 3), s (...); goal, x0 (..., 3); obs: Obstacles (..., O).
+    Returns (new DMPState, StepRecord).
+    """
+    caps = jax.tree.map(lambda v: jnp.asarray(v, state.x.dtype), obs.capsules)
+    pts, dist = _closest_points(state.x, config.ee_radius, caps, obs.mask)
+    field = _steering(state.x, state.v, pts, g.gamma, g.beta, g.distance_decay, obs.mask)
+    tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
+    _, vdot, _ = _acceleration(dmp, state, goal, x0, 0.0)
+    v = _turn(state.v, field / tau, dt) + dt * vdot
+    x = state.x + dt * v / tau
+    s = state.s * jnp.exp(-dmp.alpha * dt / dmp.tau)
+    new = DMPState(x, v, s)
+    return new, StepRecord(x, v, None, None, field, jnp.min(dist, axis=-1))
+
+
+def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles, base, dt,
+             config: ControlConfig):
+    """One closed-loop step of A arms per scene.
+
+    Args:
+        arm: Arm-like model (`kinematics(q, base)`, limits).
+        dmp: DMP of the end effectors, batch broadcastable to (..., A).
+        g: Gains, broadcastable to (...); they act on every arm of a scene.
+        state: ArmState.
+        goal, x0: (..., A, 3) goal and DMP start of each end effector, m.
+        obs: Obstacles (..., O).
+        base: (..., A, 4, 4) base poses or None.
+        dt: step, s.
+
+    Returns:
+        (new ArmState, StepRecord).
+    """
+    kin = arm.kinematics(state.q, base)
+    dtype = kin.ee_pose.dtype
+    x = kin.ee_pose[..., :3, 3]
+    caps, mask = _obstacles_for_arms(obs, kin.capsules, config.other_arms)
+    ga = jax.tree.map(lambda v: jnp.asarray(v, dtype)[..., None], g)  # per arm of a scene
+
+    # End effector: steering from the closest point of every obstacle (volumetric obstacles).
+    pts, ee_dist = _closest_points(x, config.ee_radius, caps, mask)
+    field = _steering(x, state.v, pts, ga.gamma, ga.beta, ga.distance_decay, mask)
+    dstate = DMPState(x, state.v, state.s)
+    tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
+    _, vdot, _ = _acceleration(dmp, dstate, goal, x0, 0.0)
+    v_des = _turn(state.v, field / tau, dt) + dt * vdot
+    jac = kin.ee_jacobian[..., :3, :]
+    qdot = _dls(jac, v_des / tau, config.damping)
+
+    # Every link against its nearest obstacle: the clearance, and the whole-arm avoidance.
+    near = _nearest(kin.capsules, caps, mask[..., None, :])
+    d = near.separation.distance  # (..., A, L)
+    if config.whole_arm:
+        c = near.separation.point_x  # (..., A, L, 3) on the link surface
+        origin = kin.link_poses[..., :3, 3]
+        jv, jw = kin.link_jacobians[..., :3, :], kin.link_jacobians[..., 3:, :]
+        r = c - origin
+        # Point Jacobian of c on its link: Jv + Jw x r (column-wise), (..., A, L, 3, dof).
+        jc = jv + jnp.cross(jnp.swapaxes(jw, -1, -2), r[..., None, :]).swapaxes(-1, -2)
+        margin, rep = ga.margin[..., None], ga.repulsion[..., None]
+        push = rep * _ramp((margin - d) / margin) * near.valid
+        u = -near.separation.normal * push[..., None]  # away from the obstacle, m/s
+        q_avoid = jnp.sum(_dls(jc, u, config.damping), axis=-2)  # (..., A, dof)
+        # Null space of the end-effector task: N q = q - J+ (J q).
+        q_avoid = q_avoid - _dls(jac, jnp.einsum("...in,...n->...i", jac, q_avoid),
+                                 config.damping)
+        qdot = qdot + q_avoid
+
+    # Joint limits: velocity by uniform scaling (keeps the direction), positions by clamping.
+    qd_max = jnp.asarray(arm.qd_max, dtype)
+    ratio = jnp.max(jnp.abs(qdot) / qd_max, axis=-1, keepdims=True)
+    qdot = qdot / jnp.maximum(ratio, 1.0)
+    q_next = state.q + dt * qdot
+    limited = jnp.asarray(arm.limited)
+    q_next = jnp.where(limited, jnp.clip(q_next, jnp.asarray(arm.q_lower, dtype),
+                                         jnp.asarray(arm.q_upper, dtype)), q_next)
+    qdot = (q_next - state.q) / dt
+    # Closed loop: the DMP continues from the velocity the arm really has.
+    v = tau * jnp.einsum("...in,...n->...i", jac, qdot)
+    s = state.s * jnp.exp(-dmp.alpha * dt / dmp.tau)
+    x_next = x + dt * v / tau  # first-order prediction for the record; FK gives it exactly
+    clearance = jnp.minimum(jnp.min(d, axis=-1), jnp.min(ee_dist, axis=-1))
+    return ArmState(q_next, v, s), StepRecord(x_next, v, q_next, qdot, field, clearance)

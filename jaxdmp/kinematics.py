@@ -1,0 +1,531 @@
+"""Kinematic chains: forward kinematics and geometric Jacobians of any URDF-style chain.
+
+A `Chain` is a tree of frames (serial chains are the common case). Frame 0 is the root (the base
+link); every other frame f hangs off `parents[f]` through one joint whose fixed origin
+transform `origins[f]` (parent -> frame at q = 0) is followed by the joint motion about/along
+the unit `axes[f]`, expressed in the frame itself (URDF conventions). Units: metres, radians.
+
+Speed notes (XLA on CPU; benchmarks/fk.py measures them). XLA fuses producers into every
+consumer, duplicating them: a chain written as one unrolled elementwise expression recomputes
+the chain's prefix for every output entry (and takes ~15 s to compile), a chain of 4x4 matmuls
+becomes many small batched dots. So `_fk`
+- computes sin/cos once per joint, with a polynomial in float32 (XLA's float32 sin/cos cost
+  ~10 ns an element on CPU, `_sincos` ~0.5 ns, within 1.2e-7 of the true value);
+- writes each joint's local transform as A0 + cos(q) Ac + sin(q) As + d Ad with per-frame
+  constant 4x4 matrices (Rodrigues' formula pre-multiplied by the origin), one uniform step
+  for revolute, continuous, prismatic and fixed joints about any axis;
+- loops over the frames (`fori_loop`), reading the parent's pose from the output buffer and
+  writing the frame's pose into its slot: the loop boundary materialises each frame once, the
+  products are broadcast multiply-adds over (..., 4, 4) arrays (vectorised, no dot kernels),
+  and the output is written in place rather than stacked. Trees need no special case: the
+  parent is read by index. Latency for one configuration is ~2 kernels per frame.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import weakref
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdmp import _checks
+
+__all__ = [
+    "JOINT_TYPES",
+    "Chain",
+    "forward_kinematics",
+    "jacobian",
+]
+
+JOINT_TYPES = ("fixed", "revolute", "continuous", "prismatic")
+_ROTARY = ("revolute", "continuous")
+
+
+def _static():
+    return dataclasses.field(metadata=dict(static=True))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Chain:
+    """A kinematic tree of frames, root first.
+
+    Data (arrays, per frame F or per movable joint dof):
+        origins: (F, 4, 4) parent -> frame transform at q = 0 (identity for the root).
+        axes: (F, 3) unit joint axis in the frame's own coordinates (zero for fixed frames).
+        lower, upper: (dof,) position limits, rad or m; -inf / +inf where `limited` is False.
+        limited: (dof,) bool, False for continuous joints and joints without limits.
+        velocity: (dof,) velocity limits, rad/s or m/s (inf where the URDF gives none).
+
+    Static (hashable tuples; part of the compiled code):
+        frame_names: (F,) link names, root first.
+        joint_names: (dof,) movable joint names, in the order of q.
+        joint_types: (F,) type of the joint that attaches each frame ('fixed' for the root):
+            one of 'fixed', 'revolute', 'continuous', 'prismatic'.
+        parents: (F,) parent frame index, -1 for the root; parents[f] < f.
+        q_index: (F,) index into q of the frame's joint, -1 for fixed frames.
+    """
+
+    origins: jax.Array
+    axes: jax.Array
+    lower: jax.Array
+    upper: jax.Array
+    limited: jax.Array
+    velocity: jax.Array
+    frame_names: tuple[str, ...] = _static()
+    joint_names: tuple[str, ...] = _static()
+    joint_types: tuple[str, ...] = _static()
+    parents: tuple[int, ...] = _static()
+    q_index: tuple[int, ...] = _static()
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_names)
+
+    @property
+    def is_serial(self) -> bool:
+        """True when every frame's parent is the frame before it (a chain, not a tree)."""
+        return all(p == f - 1 for f, p in enumerate(self.parents))
+
+    def frame_index(self, frame) -> int:
+        """Index of a frame given by name or index; ValueError listing valid names if unknown."""
+        if isinstance(frame, str):
+            if frame not in self.frame_names:
+                raise ValueError(f"unknown frame {frame!r}; valid frames: "
+                                 f"{', '.join(self.frame_names)}")
+            return self.frame_names.index(frame)
+        if isinstance(frame, bool) or not isinstance(frame, int | np.integer):
+            raise TypeError(f"frame: expected a frame name or index, got {type(frame).__name__}")
+        f = int(frame)
+        if not -self.n_frames <= f < self.n_frames:
+            raise ValueError(f"frame index {f} out of range for {self.n_frames} frames "
+                             f"({', '.join(self.frame_names)})")
+        return f % self.n_frames
+
+    def ancestors(self, frame) -> tuple[int, ...]:
+        """Frame indices from the root down to `frame` (inclusive)."""
+        f = self.frame_index(frame)
+        path = []
+        while f >= 0:
+            path.append(f)
+            f = self.parents[f]
+        return tuple(reversed(path))
+
+    @classmethod
+    def create(cls, frame_names: Sequence[str], parents: Sequence[int],
+               joint_types: Sequence[str], origins, axes, joint_names: Sequence[str] | None = None,
+               lower=None, upper=None, velocity=None) -> Chain:
+        """Builds and validates a Chain.
+
+        Args:
+            frame_names: F unique names, root first.
+            parents: F parent indices, -1 for the root (only frame 0), else < own index.
+            joint_types: F joint types (the root's must be 'fixed').
+            origins: (F, 4, 4) parent -> frame transforms at q = 0.
+            axes: (F, 3) joint axes in the frame (normalised here; ignored for fixed frames).
+            joint_names: dof names of the movable joints in frame order (default: frame names).
+            lower, upper: (dof,) limits; NaN or +-inf means unlimited. Continuous joints are
+                always unlimited. Default: unlimited.
+            velocity: (dof,) velocity limits (default inf).
+        """
+        frame_names = tuple(str(n) for n in frame_names)
+        parents = tuple(int(p) for p in parents)
+        joint_types = tuple(str(t) for t in joint_types)
+        n = len(frame_names)
+        if n == 0:
+            raise ValueError("a chain needs at least one frame")
+        if len(set(frame_names)) != n:
+            raise ValueError(f"frame names must be unique: {frame_names}")
+        if len(parents) != n or len(joint_types) != n:
+            raise ValueError("frame_names, parents and joint_types must have the same length")
+        if parents[0] != -1 or any(not 0 <= p < f for f, p in enumerate(parents) if f > 0):
+            raise ValueError(f"parents must be -1 for frame 0 and index an earlier frame "
+                             f"otherwise, got {parents}")
+        bad = [t for t in joint_types if t not in JOINT_TYPES]
+        if bad:
+            raise ValueError(f"unsupported joint type(s) {bad}; supported: {JOINT_TYPES}")
+        if joint_types[0] != "fixed":
+            raise ValueError("the root frame's joint type must be 'fixed'")
+        movable = [f for f, t in enumerate(joint_types) if t != "fixed"]
+        q_index = tuple(movable.index(f) if f in movable else -1 for f in range(n))
+        dof = len(movable)
+        joint_names = (tuple(frame_names[f] for f in movable) if joint_names is None
+                       else tuple(str(j) for j in joint_names))
+        if len(joint_names) != dof:
+            raise ValueError(f"expected {dof} joint names, got {len(joint_names)}")
+
+        origins = np.asarray(origins, dtype=np.float64)
+        axes = np.asarray(axes, dtype=np.float64)
+        if origins.shape != (n, 4, 4) or axes.shape != (n, 3):
+            raise ValueError(f"origins must be ({n}, 4, 4) and axes ({n}, 3), got "
+                             f"{origins.shape} and {axes.shape}")
+        if not (np.all(np.isfinite(origins)) and np.all(np.isfinite(axes))):
+            raise ValueError("origins and axes must be finite")
+        norms = np.linalg.norm(axes, axis=-1)
+        for f in movable:
+            if norms[f] < 1e-12:
+                raise ValueError(f"joint of frame {frame_names[f]!r} has a zero axis")
+        axes = np.where((norms > 1e-12)[:, None], axes / np.maximum(norms, 1e-300)[:, None], 0.0)
+        axes[[f for f in range(n) if f not in movable]] = 0.0
+
+        def per_joint(x, fill):
+            x = np.full(dof, fill, np.float64) if x is None else np.asarray(x, np.float64)
+            if x.shape != (dof,):
+                raise ValueError(f"limits must have shape ({dof},), got {x.shape}")
+            return x
+
+        lo, hi = per_joint(lower, -np.inf), per_joint(upper, np.inf)
+        vel = per_joint(velocity, np.inf)
+        continuous = np.array([joint_types[f] == "continuous" for f in movable], bool)
+        limited = np.isfinite(lo) & np.isfinite(hi) & ~continuous
+        if np.any(lo[limited] > hi[limited]):
+            raise ValueError(f"lower limits exceed upper limits: {lo} > {hi}")
+        lo = np.where(limited, lo, -np.inf)
+        hi = np.where(limited, hi, np.inf)
+        vel = np.where(np.isnan(vel), np.inf, vel)
+        return cls(
+            origins=jnp.asarray(origins), axes=jnp.asarray(axes), lower=jnp.asarray(lo),
+            upper=jnp.asarray(hi), limited=jnp.asarray(limited), velocity=jnp.asarray(vel),
+            frame_names=frame_names, joint_names=joint_names, joint_types=joint_types,
+            parents=parents, q_index=q_index,
+        )
+
+
+# ------------------------------------------------------------------ sin/cos (float32, fast)
+
+
+@jax.custom_jvp
+def _sincos_poly(x):
+    """sin and cos of float32 x by Cody-Waite reduction to [-pi/4, pi/4] and Cephes' minimax
+    polynomials. Absolute error < 1e-7 for |x| < 8192 (beyond that a float32 angle itself is
+    only known to ~1e-3 rad)."""
+    f32 = np.float32
+    j = jnp.round(x * f32(2 / np.pi))
+    r = x - j * f32(1.5703125)  # pi/2 split in three parts: exact products for |j| < 2^13
+    r = r - j * f32(4.837512969970703125e-4)
+    r = r - j * f32(7.549789948768648e-8)
+    r2 = r * r
+    s = r + r * r2 * (f32(-1.6666654611e-1) + r2 * (f32(8.3321608736e-3)
+                                                   + r2 * f32(-1.9515295891e-4)))
+    c = 1 - f32(0.5) * r2 + r2 * r2 * (f32(4.166664568298827e-2) + r2 * (
+        f32(-1.388731625493765e-3) + r2 * f32(2.443315711809948e-5)))
+    n = j.astype(jnp.int32) & 3
+    odd = (n & 1) == 1
+    sa, ca = jnp.where(odd, c, s), jnp.where(odd, s, c)
+    return jnp.where(n >= 2, -sa, sa), jnp.where((n == 1) | (n == 2), -ca, ca)
+
+
+@_sincos_poly.defjvp
+def _sincos_poly_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = _sincos_poly(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def _sincos(x):
+    """(sin x, cos x); the polynomial for float32, XLA's (exact) functions otherwise."""
+    if x.dtype == jnp.float32:
+        return _sincos_poly(x)
+    return jnp.sin(x), jnp.cos(x)
+
+
+# --------------------------------------------------------------------- kernels (pure, jit)
+
+
+def _motion_coefficients(chain: Chain, dtype):
+    """Per-frame constants (F, 4, 4) each: the frame's pose relative to its parent is
+    A0 + cos(th) Ac + sin(th) As + d Ad for a joint angle th (rotary) or displacement d
+    (prismatic); fixed frames have th = d = 0.
+
+    With Ro, u the origin rotation and offset and k the unit axis, Rodrigues' formula
+    Rot(k, th) = k k^T + cos th (I - k k^T) + sin th [k]x gives the rotation block
+    Ro k k^T + cos th Ro (I - k k^T) + sin th Ro [k]x, and the translation is u + d Ro k.
+    """
+    ro = chain.origins[:, :3, :3].astype(dtype)
+    u = chain.origins[:, :3, 3].astype(dtype)
+    k = chain.axes.astype(dtype)
+    rotary = jnp.asarray([t in _ROTARY for t in chain.joint_types])[:, None, None]
+    kk = k[:, :, None] * k[:, None, :]
+    zero = jnp.zeros_like(k[:, 0])
+    kx = jnp.stack([zero, -k[:, 2], k[:, 1], k[:, 2], zero, -k[:, 0], -k[:, 1], k[:, 0], zero],
+                   axis=-1).reshape(-1, 3, 3)
+    # Tiny 3x3 products written out (einsum would become separate dot kernels).
+    mm = lambda a, b: jnp.sum(a[:, :, :, None] * b[:, None, :, :], axis=2)  # noqa: E731
+    eye = jnp.eye(3, dtype=dtype)
+    rot0 = jnp.where(rotary, mm(ro, kk), 0)
+    rotc = jnp.where(rotary, mm(ro, eye - kk), ro)
+    rots = jnp.where(rotary, mm(ro, kx), 0)
+    w = jnp.sum(ro * k[:, None, :], axis=-1)
+    n = chain.n_frames
+    col = lambda r, t: jnp.concatenate([r, t[:, :, None]], axis=-1)  # noqa: E731
+    row = lambda top, last: jnp.concatenate([top, jnp.broadcast_to(  # noqa: E731
+        jnp.asarray(last, dtype), (n, 1, 4))], axis=1)
+    zeros3 = jnp.zeros_like(u)
+    return (row(col(rot0, u), [0, 0, 0, 1]), row(col(rotc, zeros3), [0, 0, 0, 0]),
+            row(col(rots, zeros3), [0, 0, 0, 0]), row(col(jnp.zeros_like(ro), w), [0, 0, 0, 0]))
+
+
+def _joint_values(chain: Chain, q):
+    """cos, sin of each frame's joint angle and its prismatic displacement, each (F, ...),
+    from q (..., dof). Fixed frames get (1, 0, 0)."""
+    qt = jnp.moveaxis(q, -1, 0)
+    zero = jnp.zeros(q.shape[:-1], q.dtype)
+    angles = [qt[chain.q_index[f]] if t in _ROTARY else zero
+              for f, t in enumerate(chain.joint_types)]
+    disp = [qt[chain.q_index[f]] if t == "prismatic" else zero
+            for f, t in enumerate(chain.joint_types)]
+    s, c = _sincos(jnp.stack(angles))
+    return c, s, jnp.stack(disp)
+
+
+def _fk(chain: Chain, q, base):
+    """q (..., dof), base None or (..., 4, 4) -> (..., F, 4, 4) world poses.
+
+    One loop iteration per frame: read the parent's pose from the output buffer, multiply by
+    the frame's local transform (built inline from cos/sin and the per-frame constants, as
+    broadcast multiply-adds over 4x4 matrices: XLA vectorises these well), write it into the
+    frame's slot. The loop boundary makes each frame's pose a materialised array.
+    """
+    dtype = q.dtype
+    batch = jnp.broadcast_shapes(q.shape[:-1], () if base is None else base.shape[:-2])
+    q = jnp.broadcast_to(q, (*batch, chain.dof))
+    a0, ac, a_s, ad = _motion_coefficients(chain, dtype)
+    c, s, d = _joint_values(chain, q)  # (F, ...)
+
+    prismatic = "prismatic" in chain.joint_types  # else skip the (all-zero) displacements
+
+    def pose(parent, f):
+        cf, sf = c[f][..., None], s[f][..., None]
+        rows = []  # rows of the local transform, (..., 1, 4)
+        for m in range(4):
+            row = a0[f, m] + cf * ac[f, m] + sf * a_s[f, m]
+            if prismatic:
+                row = row + d[f][..., None] * ad[f, m]
+            rows.append(row[..., None, :])
+        return sum(parent[..., :, m:m + 1] * rows[m] for m in range(4))
+
+    root = jnp.broadcast_to(jnp.eye(4, dtype=dtype) if base is None else base, (*batch, 4, 4))
+    out = jnp.zeros((*batch, chain.n_frames, 4, 4), dtype)
+    out = jax.lax.dynamic_update_index_in_dim(out, pose(root, 0), 0, axis=-3)
+    if chain.n_frames == 1:
+        return out
+    parents = jnp.asarray(chain.parents, jnp.int32)
+
+    def body(f, out):
+        parent = jax.lax.dynamic_index_in_dim(out, parents[f], axis=-3, keepdims=False)
+        return jax.lax.dynamic_update_index_in_dim(out, pose(parent, f), f, axis=-3)
+
+    return jax.lax.fori_loop(1, chain.n_frames, body, out)
+
+
+def _ancestor_mask(chain: Chain, frames: Sequence[int]) -> np.ndarray:
+    """(len(frames), dof) bool: joint j moves frame f (its frame is f or an ancestor of f)."""
+    mask = np.zeros((len(frames), chain.dof), bool)
+    for i, f in enumerate(frames):
+        for a in chain.ancestors(f):
+            if chain.q_index[a] >= 0:
+                mask[i, chain.q_index[a]] = True
+    return mask
+
+
+def _jacobians(chain: Chain, poses, frames: Sequence[int], points):
+    """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`.
+
+    poses: (..., F, 4, 4) world poses from `_fk`. Column j is [z_j x (p - o_j); z_j] for a
+    rotary joint, [z_j; 0] for a prismatic one, zero for joints that do not move the frame.
+    Built row by row on (..., K, dof) components (one fusion, no transposes).
+    """
+    movable = np.asarray([f for f in range(chain.n_frames) if chain.q_index[f] >= 0], int)
+    dtype = poses.dtype
+    if movable.size == 0:
+        return jnp.zeros((*points.shape[:-1], 6, 0), dtype)
+    joint_poses = jnp.take(poses, movable, axis=-3)  # (..., dof, 4, 4)
+    axes = chain.axes[movable].astype(dtype)  # (dof, 3)
+    z = [jnp.sum(joint_poses[..., i, :3] * axes, axis=-1)[..., None, :] for i in range(3)]
+    lever = [points[..., i, None] - joint_poses[..., None, :, i, 3] for i in range(3)]
+    rotary = jnp.asarray([chain.joint_types[f] in _ROTARY for f in movable])
+    mask = jnp.asarray(_ancestor_mask(chain, frames)).astype(dtype)  # (K, dof)
+    rot_mask, pri_mask = mask * rotary, mask * ~rotary
+    jv = [rot_mask * (z[(i + 1) % 3] * lever[(i + 2) % 3] - z[(i + 2) % 3] * lever[(i + 1) % 3])
+          + pri_mask * z[i] for i in range(3)]
+    jw = [rot_mask * z[i] for i in range(3)]
+    shape = jnp.broadcast_shapes(*(x.shape for x in jv))
+    return jnp.stack([jnp.broadcast_to(x, shape) for x in jv + jw], axis=-2)
+
+
+def _frame_jacobian(chain: Chain, q, frame: int, point, base):
+    poses = _fk(chain, q, base)
+    pose = poses[..., frame, :, :]
+    if point is None:
+        p = pose[..., :3, 3]
+    else:
+        p = jnp.sum(pose[..., :3, :3] * point[..., None, :], axis=-1) + pose[..., :3, 3]
+    return _jacobians(chain, poses, (frame,), p[..., None, :])[..., 0, :, :]
+
+
+_fk_jit = jax.jit(_fk)
+_jacobian_jit = jax.jit(_frame_jacobian, static_argnums=2)
+
+# Kernels compiled with a model (a Chain, an Arm) as a compile-time constant: XLA then folds
+# the per-frame constants (the motion coefficients, gather indices) and the call passes only
+# q, which saves ~5-25 us per call for one configuration. Keyed by object identity (fast
+# path) and by content (so that equal models built again reuse the compiled code). The cache
+# holds the model's arrays, never the model itself.
+_BOUND_BY_ID: dict = {}
+_BOUND_BY_CONTENT: collections.OrderedDict = collections.OrderedDict()
+_BOUND_CONTENT_MAX = 64
+
+
+def call_bound(kernel, generic, model, *args, static_argnums=()):
+    """`generic(model, *args)`, or the same kernel compiled with `model` as a constant when all
+    of the model's arrays are concrete (not tracers of a surrounding jit/vmap/grad).
+
+    `static_argnums` index `args` (not counting the model)."""
+    key = (id(model), kernel)
+    hit = _BOUND_BY_ID.get(key)
+    # The same (frozen) object seen before: its arrays are the same concrete arrays.
+    if hit is None or hit[0]() is not model:
+        leaves, treedef = jax.tree_util.tree_flatten(model)
+        if not all(_checks.is_concrete(x) for x in leaves):
+            return generic(model, *args)
+        content = (kernel, static_argnums, treedef,
+                   tuple((np.asarray(x).dtype.str, np.shape(x), np.asarray(x).tobytes())
+                         for x in leaves))
+        fn = _BOUND_BY_CONTENT.get(content)
+        if fn is None:
+            def bound(*a, _leaves=tuple(leaves), _treedef=treedef):
+                return kernel(jax.tree_util.tree_unflatten(_treedef, _leaves), *a)
+            fn = jax.jit(bound, static_argnums=static_argnums)
+            _BOUND_BY_CONTENT[content] = fn
+            if len(_BOUND_BY_CONTENT) > _BOUND_CONTENT_MAX:
+                _BOUND_BY_CONTENT.popitem(last=False)
+        else:
+            _BOUND_BY_CONTENT.move_to_end(content)
+        ref = weakref.ref(model, lambda _, key=key: _BOUND_BY_ID.pop(key, None))
+        hit = _BOUND_BY_ID[key] = (ref, fn)
+    return hit[1](*args)
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def _check_chain(chain):
+    if not isinstance(chain, Chain):
+        raise TypeError(f"chain: expected a jaxdmp.Chain, got {type(chain).__name__}")
+
+
+def _arrayish(x):
+    """Python lists and scalars as numpy arrays (so that their dtype can be inferred)."""
+    if x is None or hasattr(x, "dtype"):
+        return x
+    try:
+        return np.asarray(x)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"expected a numeric array, got {type(x).__name__}") from err
+
+
+def _float_dtype(*xs):
+    """`_checks.float_dtype`, with a fast path for the common case (one canonical float
+    dtype): the wrapper's cost matters next to a ~10 us kernel."""
+    dtypes = {x.dtype for x in xs}
+    if len(dtypes) == 1:
+        dt = next(iter(dtypes))
+        if dt == np.float32 or (dt == np.float64 and jax.config.jax_enable_x64):
+            return dt
+    return _checks.float_dtype(*xs)
+
+
+def _as_float(name: str, x, dtype):
+    if isinstance(x, jax.Array | np.ndarray) and x.dtype == dtype:
+        return x
+    return _checks.as_float_array(name, x, dtype)
+
+
+def _check_finite(name: str, x):
+    if _checks.is_concrete(x) and not np.isfinite(np.asarray(x)).all():
+        raise ValueError(f"{name}: values must be finite (found NaN or inf)")
+
+
+def _check_vectors(name: str, x, size: int):
+    if x.ndim == 0 or x.shape[-1] != size:
+        raise ValueError(f"{name}: last axis must have size {size}, got shape {tuple(x.shape)}")
+    _check_finite(name, x)
+
+
+def _check_poses(name: str, x):
+    if x.ndim < 2 or x.shape[-2:] != (4, 4):
+        raise ValueError(f"{name}: expected shape (..., 4, 4), got {tuple(x.shape)}")
+    _check_finite(name, x)
+
+
+def prepare(chain: Chain, q, base=None, point=None):
+    """Validates (chain, q, base, point) and casts them to one floating dtype (Python side).
+
+    Shapes always, finiteness on concrete values only (safe under jit/vmap/grad). Returns
+    (q, base, point) with base/point None when not given. Shared with arm.py.
+    """
+    _check_chain(chain)
+    q, base, point = (_arrayish(a) for a in (q, base, point))
+    given = [a for a in (q, base, point) if a is not None]
+    dtype = _float_dtype(*given)
+    q = _as_float("q", q, dtype)
+    _check_vectors("q", q, chain.dof)
+    batch = q.shape[:-1]
+    if base is not None:
+        base = _as_float("base", base, dtype)
+        _check_poses("base", base)
+        batch = _checks.broadcast_batch("q and base", batch, base.shape[:-2])
+    if point is not None:
+        point = _as_float("point", point, dtype)
+        _check_vectors("point", point, 3)
+        _checks.broadcast_batch("q, base and point", batch, point.shape[:-1])
+    return q, base, point
+
+
+def forward_kinematics(chain: Chain, q, base=None) -> jax.Array:
+    """World poses of every frame of `chain`.
+
+    Args:
+        chain: the kinematic chain.
+        q: (..., dof) joint positions, rad (rotary) or m (prismatic), in `chain.joint_names`
+            order.
+        base: optional (..., 4, 4) world pose of the root frame (default identity); leading
+            dimensions broadcast with q's.
+
+    Returns:
+        (..., F, 4, 4) homogeneous world <- frame transforms, frames in `chain.frame_names`
+        order, in q's floating dtype (float32 stays float32).
+    """
+    q, base, _ = prepare(chain, q, base)
+    return call_bound(_fk, _fk_jit, chain, q, base)
+
+
+def jacobian(chain: Chain, q, frame, point=None, base=None) -> jax.Array:
+    """Geometric Jacobian of a frame's origin, or of a point fixed in that frame.
+
+    Args:
+        chain: the kinematic chain.
+        q: (..., dof) joint positions.
+        frame: frame name or index.
+        point: optional (..., 3) point in the frame's own coordinates, metres (default: the
+            frame origin).
+        base: optional (..., 4, 4) world pose of the root frame.
+
+    Returns:
+        (..., 6, dof): rows 0-2 map joint velocities to the point's linear velocity (m/s), rows
+        3-5 to the frame's angular velocity (rad/s), both in the world (base) frame. Columns of
+        joints that do not move the frame are zero.
+    """
+    _check_chain(chain)
+    f = chain.frame_index(frame)
+    q, base, point = prepare(chain, q, base, point)
+    return call_bound(_frame_jacobian, _jacobian_jit, chain, q, f, point, base,
+                      static_argnums=(1,))

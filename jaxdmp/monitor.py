@@ -1,0 +1,349 @@
+"""Collision monitor: many arms, obstacles, self-collision and arm-arm distances in one call.
+
+The seed's Monitor (distanceToObjects, distanceBetweenArmLinks), batched and jitted. A scene is
+A arms of one model (each with its own base pose and configuration) and a padded set of
+obstacles with a validity mask, so adding, moving or removing obstacles never recompiles.
+Everything is a pure function; `Monitor` at the end is a thin stateful front for real-time
+loops that only wraps them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdmp import _checks
+from jaxdmp.arm import ArmKinematics
+from jaxdmp.geometry import (
+    NO_CONTACT,
+    Capsule,
+    Nearest,
+    Separation,
+    _batch_shape,
+    _expand_pairs,
+    _nearest,
+    _separation,
+    as_capsule,
+)
+
+__all__ = [
+    "Monitor",
+    "MonitorConfig",
+    "MonitorResult",
+    "Obstacles",
+    "monitor",
+    "obstacles",
+]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Obstacles:
+    """A padded set of obstacles (spheres are zero-length capsules).
+
+    Attributes:
+        capsules: Capsule (..., O), metres; entries with mask False are ignored (any finite
+            values, e.g. zeros).
+        mask: (..., O) bool, True for a present obstacle.
+    """
+
+    capsules: Capsule
+    mask: jax.Array
+
+    @property
+    def capacity(self) -> int:
+        return int(np.shape(self.mask)[-1])
+
+
+def obstacles(capsules: Capsule, mask=None, capacity: int | None = None) -> Obstacles:
+    """Validated obstacle set from capsules (..., O), optionally padded to `capacity`.
+
+    Padding adds masked-out zero-size spheres at the origin; a fixed capacity keeps one
+    compiled monitor for any number of obstacles up to it.
+    """
+    caps = as_capsule(capsules, "obstacles")
+    shape = _batch_shape(caps)
+    if not shape:
+        raise ValueError("obstacles: capsules need an obstacle axis, shape (..., O)")
+    mask = np.ones(shape, bool) if mask is None else _checks.as_array("mask", mask)
+    if mask.dtype != np.bool_ or np.shape(mask)[-1] != shape[-1]:
+        raise ValueError(f"mask: expected bool (..., {shape[-1]}), got {mask.dtype} "
+                         f"{np.shape(mask)}")
+    dtype = _checks.float_dtype(caps.a, caps.b, caps.radius)
+    a = jnp.broadcast_to(jnp.asarray(caps.a, dtype), (*shape, 3))
+    b = jnp.broadcast_to(jnp.asarray(caps.b, dtype), (*shape, 3))
+    r = jnp.broadcast_to(jnp.asarray(caps.radius, dtype), shape)
+    mask = jnp.broadcast_to(jnp.asarray(mask), shape)
+    if capacity is not None:
+        extra = capacity - shape[-1]
+        if extra < 0:
+            raise ValueError(f"capacity {capacity} is below the {shape[-1]} obstacles given")
+        pad = [(0, 0)] * (len(shape) - 1) + [(0, extra)]
+        a, b = jnp.pad(a, [*pad, (0, 0)]), jnp.pad(b, [*pad, (0, 0)])
+        r, mask = jnp.pad(r, pad), jnp.pad(mask, pad)
+    return Obstacles(Capsule(a, b, r), mask)
+
+
+@dataclasses.dataclass(frozen=True)
+class MonitorConfig:
+    """What the monitor computes (static: a change recompiles).
+
+    Attributes:
+        links: indices of the monitored links; None = every link. `(arm.n_links - 1,)` is the
+            seed's end-effector-only query: the same code path on a smaller set.
+        self_collision: separations of the arm's self-collision pairs.
+        arm_arm: every monitored link against every link of the other arms in the scene.
+        all_pairs: also every monitored link against every obstacle, (..., A, Lm, O).
+    """
+
+    links: tuple[int, ...] | None = None
+    self_collision: bool = True
+    arm_arm: bool = True
+    all_pairs: bool = False
+
+
+class MonitorResult(NamedTuple):
+    """Everything the monitor measured for a batch of scenes (A arms each).
+
+    Attributes:
+        kinematics: ArmKinematics with leading (..., A).
+        obstacle: Nearest (..., A, Lm): per monitored link its nearest obstacle (index into
+            the obstacle axis), separation (point_x on the link, point_y on the obstacle).
+        self_collision: Separation (..., A, P) for the arm's self pairs (None if off).
+        arm_arm: Nearest (..., A, Lm): per monitored link the nearest link of another arm;
+            index = other_arm * L + link (None if off or A == 1).
+        all_obstacles: Separation (..., A, Lm, O), NO_CONTACT where masked (None if off).
+        clearance: (..., A) the smallest signed distance over all of the above, metres.
+    """
+
+    kinematics: ArmKinematics
+    obstacle: Nearest
+    self_collision: Separation | None
+    arm_arm: Nearest | None
+    all_obstacles: Separation | None
+    clearance: jax.Array
+
+
+def _take_links(caps: Capsule, idx) -> Capsule:
+    idx = np.asarray(idx)
+    return Capsule(caps.a[..., idx, :], caps.b[..., idx, :], caps.radius[..., idx])
+
+
+def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResult:
+    kin = arm.kinematics(q, base)
+    caps = kin.capsules  # (..., A, L)
+    n_arms, n_links = caps.radius.shape[-2], caps.radius.shape[-1]
+    links = tuple(range(n_links)) if config.links is None else config.links
+    mon = _take_links(caps, links)  # (..., A, Lm)
+    dtype = caps.radius.dtype
+    ocaps = jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.capsules)
+    ocaps = jax.tree.map(lambda v: jnp.expand_dims(v, -2 if v.ndim == obs.mask.ndim else -3),
+                         ocaps)  # (..., 1, O): shared by the A arms of a scene
+    omask = obs.mask[..., None, None, :]  # (..., 1, 1, O) against (..., A, Lm, O)
+    near = _nearest(mon, ocaps, omask)
+    clear = jnp.min(near.separation.distance, axis=-1)
+
+    selfsep = None
+    if config.self_collision and arm.self_pairs:
+        i, j = (np.asarray(v) for v in zip(*arm.self_pairs))
+        selfsep = _separation(_take_links(caps, i), _take_links(caps, j))
+        clear = jnp.minimum(clear, jnp.min(selfsep.distance, axis=-1))
+
+    armarm = None
+    if config.arm_arm and n_arms > 1:
+        flat = jax.tree.map(lambda v: v.reshape(*v.shape[:-3], n_arms * n_links, 3)
+                            if v.ndim == caps.radius.ndim + 1
+                            else v.reshape(*v.shape[:-2], n_arms * n_links), caps)
+        lead = caps.radius.shape[:-2]
+        flat_mon = jax.tree.map(lambda v: v.reshape(*lead, 1, n_arms * len(links),
+                                                    *v.shape[len(lead) + 2:]), mon)
+        owner_x = np.repeat(np.arange(n_arms), len(links))
+        owner_y = np.repeat(np.arange(n_arms), n_links)
+        other = owner_x[:, None] != owner_y[None, :]  # (A*Lm, A*L) static
+        flat = jax.tree.map(lambda v: jnp.expand_dims(v, -2 if v.ndim == len(lead) + 1
+                                                       else -3), flat)
+        nn = _nearest(flat_mon, flat, jnp.asarray(other))
+        armarm = jax.tree.map(lambda v: v.reshape(*lead, n_arms, len(links), *v.shape[len(lead)
+                                                                                    + 2:]), nn)
+        clear = jnp.minimum(clear, jnp.min(armarm.separation.distance, axis=-1))
+
+    allsep = None
+    if config.all_pairs:
+        xe, ye = _expand_pairs(mon, ocaps)
+        allsep = _separation(xe, ye)
+        far = jnp.asarray(NO_CONTACT, dtype)
+        allsep = allsep._replace(distance=jnp.where(omask, allsep.distance, far))
+    return MonitorResult(kin, near, selfsep, armarm, allsep, clear)
+
+
+_monitor_jit = jax.jit(_monitor, static_argnames=("config",))
+
+
+def _check_arm_inputs(arm, q, base):
+    q = _checks.as_array("q", q)
+    _checks.check_last_axis("q", q, arm.dof)
+    if np.ndim(q) < 2:
+        raise ValueError(f"q: expected (..., A, {arm.dof}) with an arm axis A, got shape "
+                         f"{np.shape(q)}; for one arm pass q[None]")
+    _checks.check_finite("q", q)
+    if base is not None:
+        base = _checks.as_array("base", base)
+        if np.shape(base)[-2:] != (4, 4):
+            raise ValueError(f"base: expected (..., 4, 4) poses, got shape {np.shape(base)}")
+        _checks.check_finite("base", base)
+        _checks.broadcast_batch("q and base", np.shape(q)[:-1], np.shape(base)[:-2])
+    return q, base
+
+
+def monitor(arm, q, obstacles: Obstacles, base=None,
+            config: MonitorConfig = MonitorConfig()) -> MonitorResult:
+    """Monitors a batch of scenes: link-obstacle, self-collision and arm-arm separations.
+
+    Args:
+        arm: an Arm (or any model with the same `kinematics(q, base)` interface, such as a
+            FunctionalArm wrapping user kinematics).
+        q: (..., A, dof) joint positions of the A arms of each scene, radians (metres for
+            prismatic joints).
+        obstacles: Obstacles (..., O), broadcast against the scene batch (...).
+        base: optional (..., A, 4, 4) base poses (default: the arm's own base).
+        config: MonitorConfig (static).
+
+    Returns:
+        MonitorResult; see its fields for shapes.
+    """
+    if not isinstance(obstacles, Obstacles):
+        raise TypeError(f"obstacles: expected jaxdmp.Obstacles, got {type(obstacles).__name__}"
+                        " (build one with jaxdmp.obstacles(capsules, mask))")
+    q, base = _check_arm_inputs(arm, q, base)
+    as_capsule(obstacles.capsules, "obstacles")
+    if config.links is not None:
+        bad = [i for i in config.links if not 0 <= i < arm.n_links]
+        if bad:
+            raise ValueError(f"config.links: {bad} out of range for {arm.n_links} links")
+    return _monitor_jit(arm, q, obstacles, base, config)
+
+
+class Monitor:
+    """A stateful front for real-time loops, shaped like the seed's Monitor class.
+
+    Holds the arm configurations and a fixed-capacity obstacle buffer on the host; every query
+    calls the one jitted `monitor` with the same shapes, so adding, moving or removing
+    obstacles and updating poses never recompiles (the capacity doubles, with one recompile,
+    only when it is exceeded).
+
+    Example:
+        mon = Monitor(jaxdmp.kinova_gen3_arm(), capacity=64)
+        h = mon.add_sphere([0.4, 0.0, 0.5], 0.05)
+        mon.update_pose(q)
+        res = mon.query()          # MonitorResult for the current state
+        d = mon.distance_to_objects()   # (A, L) signed distances, metres
+    """
+
+    def __init__(self, arm, capacity: int = 64, n_arms: int = 1, bases=None,
+                 config: MonitorConfig = MonitorConfig(), dtype=np.float32):
+        self.arm = arm
+        self.config = config
+        self.dtype = np.dtype(dtype)
+        self._q = np.zeros((n_arms, arm.dof), self.dtype)
+        base = np.asarray(arm.base, self.dtype)
+        self._base = (np.broadcast_to(base, (n_arms, 4, 4)).copy() if bases is None
+                      else np.asarray(bases, self.dtype).reshape(n_arms, 4, 4))
+        self._alloc(capacity)
+        self._result = None
+
+    # ------------------------------------------------------------ obstacles
+    def _alloc(self, capacity):
+        self._a = np.zeros((capacity, 3), self.dtype)
+        self._b = np.zeros((capacity, 3), self.dtype)
+        self._r = np.zeros((capacity,), self.dtype)
+        self._mask = np.zeros((capacity,), bool)
+
+    def _grow(self):
+        # Doubling keeps the recompiles logarithmic in the number of obstacles ever held.
+        for name in ("_a", "_b", "_r", "_mask"):
+            old = getattr(self, name)
+            new = np.zeros((2 * old.shape[0], *old.shape[1:]), old.dtype)
+            new[: old.shape[0]] = old
+            setattr(self, name, new)
+
+    @property
+    def capacity(self) -> int:
+        return self._r.shape[0]
+
+    def add_capsule(self, a, b, radius) -> int:
+        """Adds a capsule obstacle; returns its handle (a slot index)."""
+        a, b = np.asarray(a, self.dtype), np.asarray(b, self.dtype)
+        if a.shape != (3,) or b.shape != (3,):
+            raise ValueError(f"a, b: expected shape (3,), got {a.shape} and {b.shape}")
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ValueError("a, b: values must be finite")
+        if not (np.isfinite(radius) and radius >= 0):
+            raise ValueError(f"radius: must be finite and non-negative, got {radius}")
+        free = np.flatnonzero(~self._mask)
+        if free.size == 0:
+            self._grow()
+            free = np.flatnonzero(~self._mask)
+        h = int(free[0])
+        self._a[h], self._b[h], self._r[h], self._mask[h] = a, b, radius, True
+        return h
+
+    def add_sphere(self, center, radius) -> int:
+        """Adds a sphere obstacle; returns its handle."""
+        return self.add_capsule(center, center, radius)
+
+    def move(self, handle: int, a, b=None):
+        """Moves obstacle `handle` to endpoints (a, b) (a sphere: centre a)."""
+        self._check_handle(handle)
+        self._a[handle] = np.asarray(a, self.dtype)
+        self._b[handle] = np.asarray(a if b is None else b, self.dtype)
+
+    def remove(self, handle: int):
+        """Removes obstacle `handle` (its slot is reused by later additions)."""
+        self._check_handle(handle)
+        self._mask[handle] = False
+
+    def _check_handle(self, handle):
+        if not (0 <= handle < self.capacity and self._mask[handle]):
+            raise KeyError(f"no obstacle with handle {handle}")
+
+    @property
+    def obstacles(self) -> Obstacles:
+        return Obstacles(Capsule(self._a, self._b, self._r), self._mask)
+
+    # ------------------------------------------------------------ arms
+    def update_pose(self, q, arm: int = 0):
+        """Sets the joint positions (dof,) of arm `arm` (radians)."""
+        q = np.asarray(q, self.dtype)
+        if q.shape != (self.arm.dof,):
+            raise ValueError(f"q: expected shape ({self.arm.dof},), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("q: values must be finite")
+        self._q[arm] = q
+
+    def set_base(self, pose, arm: int = 0):
+        """Sets the (4, 4) base pose of arm `arm`."""
+        pose = np.asarray(pose, self.dtype)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError("pose: expected a finite (4, 4) homogeneous transform")
+        self._base[arm] = pose
+
+    # ------------------------------------------------------------ queries
+    def query(self) -> MonitorResult:
+        """Runs the monitor on the current state (one jitted call)."""
+        self._result = _monitor_jit(self.arm, self._q, self.obstacles, self._base, self.config)
+        return self._result
+
+    def distance_to_objects(self) -> np.ndarray:
+        """(A, Lm) signed distance of each monitored link to its nearest obstacle, metres."""
+        return np.asarray(self.query().obstacle.separation.distance)
+
+    def distance_between_arm_links(self) -> np.ndarray:
+        """(A, P) signed distances of the self-collision pairs, metres."""
+        res = self.query()
+        if res.self_collision is None:
+            raise ValueError("self-collision is off in this monitor's config")
+        return np.asarray(res.self_collision.distance)

@@ -1,0 +1,205 @@
+"""Rollouts: the control step as one `lax.scan` over time for a batch of scenarios.
+
+A Scenario holds what the world does (start, goal and its motion, obstacles and their
+motion); Gains and the DMP hold what the controller does. Both are pytrees, so a rollout is
+differentiable with respect to every array in them (gamma, beta, K, D, forcing weights, the
+obstacles' positions, ...) and batched over any leading dimensions.
+
+Arrays come back time-major, (steps, ...), as `lax.scan` stacks them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdmp import _checks
+from jaxdmp.control import ArmState, ControlConfig, Gains, arm_step, point_step
+from jaxdmp.dmp import DMP, DMPState
+from jaxdmp.geometry import Capsule, as_capsule
+from jaxdmp.monitor import Obstacles, _check_arm_inputs
+
+__all__ = ["Scenario", "Trajectory", "rollout", "scenario"]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One world per batch entry.
+
+    Attributes:
+        start: (..., A, dof) initial joint positions of A arms, rad; or (..., 3) the start of a
+            free Cartesian point, m.
+        goal: (..., A, 3) (arms) or (..., 3) (point) goal at t = 0, m.
+        goal_velocity: same shape as goal, m/s: the goal moves as g(t) = goal + t * velocity.
+        obstacles: Obstacles (..., O).
+        obstacle_velocity: (..., O, 3), m/s: every obstacle translates at this velocity.
+        base: (..., A, 4, 4) base poses of the arms, or None for each arm's own.
+    """
+
+    start: jax.Array
+    goal: jax.Array
+    goal_velocity: jax.Array
+    obstacles: Obstacles
+    obstacle_velocity: jax.Array
+    base: jax.Array | None = None
+
+
+def scenario(start, goal, obstacles: Obstacles, goal_velocity=None, obstacle_velocity=None,
+             base=None) -> Scenario:
+    """A validated Scenario; velocities default to zero (a static world)."""
+    if not isinstance(obstacles, Obstacles):
+        raise TypeError("obstacles: expected jaxdmp.Obstacles (see jaxdmp.obstacles)")
+    as_capsule(obstacles.capsules, "obstacles")
+    dtype = _checks.float_dtype(_checks.as_array("start", start), _checks.as_array("goal", goal))
+    start = _checks.check_finite("start", _checks.as_float_array("start", start, dtype))
+    goal = _checks.check_finite("goal", _checks.as_float_array("goal", goal, dtype))
+    _checks.check_last_axis("goal", goal, 3)
+    gv = jnp.zeros_like(goal) if goal_velocity is None else _checks.check_finite(
+        "goal_velocity", _checks.as_float_array("goal_velocity", goal_velocity, dtype))
+    if np.shape(gv) != np.shape(goal):
+        raise ValueError(f"goal_velocity: expected shape {np.shape(goal)}, got {np.shape(gv)}")
+    n_obs = obstacles.mask.shape[-1]
+    ov = (jnp.zeros(obstacles.mask.shape + (3,), dtype) if obstacle_velocity is None else
+          _checks.check_finite("obstacle_velocity",
+                               _checks.as_float_array("obstacle_velocity", obstacle_velocity,
+                                                      dtype)))
+    if np.ndim(ov) < 2 or np.shape(ov)[-2:] != (n_obs, 3):
+        raise ValueError(f"obstacle_velocity: expected (..., {n_obs}, 3), got {np.shape(ov)}")
+    if base is not None:
+        base = _checks.check_finite("base", _checks.as_float_array("base", base, dtype))
+    return Scenario(start, goal, gv, obstacles, ov, base)
+
+
+class Trajectory(NamedTuple):
+    """A rollout, time-major.
+
+    Attributes:
+        x: (T, ..., [A,] 3) controlled point (end effector) after each step, m.
+        v: (T, ..., [A,] 3) scaled DMP velocity (tau dx/dt), m.
+        q, qdot: (T, ..., A, dof) joints and joint rates (None for a free point).
+        field: (T, ..., [A,] 3) steering term applied at each step.
+        clearance: (T, ..., [A]) smallest signed distance to any obstacle before each step
+            (every link and the other arms for an arm; the point otherwise), m.
+        goal: (T, ..., [A,] 3) the goal during each step, m.
+    """
+
+    x: jax.Array
+    v: jax.Array
+    q: jax.Array | None
+    qdot: jax.Array | None
+    field: jax.Array
+    clearance: jax.Array
+    goal: jax.Array
+
+
+def _moved(obs: Obstacles, velocity, t) -> Obstacles:
+    shift = velocity * t
+    c = obs.capsules
+    return Obstacles(Capsule(c.a + shift, c.b + shift, c.radius), obs.mask)
+
+
+def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: ControlConfig,
+             goal_traj, obstacle_traj):
+    dtype = sc.goal.dtype
+    obs = Obstacles(jax.tree.map(lambda v: jnp.asarray(v, dtype), sc.obstacles.capsules),
+                    sc.obstacles.mask)
+    times = jnp.arange(steps, dtype=dtype) * dt
+    xs = {"t": times, "goal": goal_traj, "obs": obstacle_traj}
+
+    if arm is None:
+        x0 = sc.start
+        lead = jnp.broadcast_shapes(x0.shape[:-1], sc.goal.shape[:-1], jnp.shape(dmp.tau))
+        init = DMPState(jnp.broadcast_to(x0, (*lead, 3)), jnp.zeros((*lead, 3), dtype),
+                        jnp.ones(lead, dtype))
+    else:
+        kin0 = arm.kinematics(sc.start, sc.base)
+        x0 = kin0.ee_pose[..., :3, 3]
+        lead = jnp.broadcast_shapes(x0.shape[:-1], sc.goal.shape[:-1], jnp.shape(dmp.tau))
+        init = ArmState(jnp.broadcast_to(sc.start, (*lead, sc.start.shape[-1])),
+                        jnp.zeros((*lead, 3), dtype), jnp.ones(lead, dtype))
+        x0 = jnp.broadcast_to(x0, (*lead, 3))
+
+    def body(state, inp):
+        t = inp["t"]
+        goal = sc.goal + t * sc.goal_velocity if inp["goal"] is None else inp["goal"]
+        world = _moved(obs, sc.obstacle_velocity, t) if inp["obs"] is None else inp["obs"]
+        if arm is None:
+            new, rec = point_step(dmp, g, state, goal, x0, world, dt, config)
+        else:
+            new, rec = arm_step(arm, dmp, g, state, goal, x0, world, sc.base, dt, config)
+        return new, (rec, jnp.broadcast_to(goal, rec.x.shape))
+
+    if config.remat:
+        body = jax.checkpoint(body)
+    _, (rec, goals) = jax.lax.scan(body, init, xs, length=steps)
+    return Trajectory(rec.x, rec.v, rec.q, rec.qdot, rec.field, rec.clearance, goals)
+
+
+_rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config"))
+
+
+def _check_stable(dmp: DMP, dt: float):
+    """Semi-implicit Euler of the spring-damper needs dt sqrt(K) / tau and dt D / tau well
+    below 2; refuse steps past 1 with a clear message instead of an overflow later."""
+    arrays = (dmp.K, dmp.D, dmp.tau)
+    if not all(_checks.is_concrete(a) for a in arrays):
+        return
+    k, d, tau = (np.asarray(a, np.float64) for a in arrays)
+    tau_min = float(np.min(tau))
+    worst = dt * max(float(np.max(np.sqrt(np.maximum(k, 0.0)))), float(np.max(d))) / tau_min
+    if not worst < 1.0:
+        raise ValueError(f"dt = {dt} s is too large for these gains: dt * max(sqrt(K), D) / tau"
+                         f" = {worst:.3g} must be < 1 for a stable integration; use a smaller dt")
+
+
+def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, arm=None,
+            config: ControlConfig = ControlConfig(), goal_traj=None,
+            obstacle_traj: Obstacles | None = None) -> Trajectory:
+    """Closed-loop rollout of a batch of scenarios, one `lax.scan` over `steps` steps.
+
+    Args:
+        dmp: the end-effector DMP (`jaxdmp.dmp_params` or `jaxdmp.imitate`), dim 3; its
+            arrays broadcast against the batch (per-scenario K, tau, weights...).
+        gains: Gains (gamma, beta, ...), broadcast against the batch.
+        scenario: Scenario; `start` is (..., A, dof) with an arm, (..., 3) without.
+        steps: number of control steps (static). dt: step, s.
+        arm: an Arm-like model, or None for a free Cartesian point.
+        config: ControlConfig (static).
+        goal_traj: optional (steps, ..., [A,] 3) goal per step, overriding the scenario's
+            linear goal motion.
+        obstacle_traj: optional Obstacles with a leading steps axis, overriding the linear
+            obstacle motion.
+
+    Returns:
+        Trajectory (time-major).
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError("scenario: expected jaxdmp.Scenario (see jaxdmp.scenario)")
+    if not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps: expected an int >= 1, got {steps!r}")
+    if not (np.isscalar(dt) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: expected a positive finite number of seconds, got {dt!r}")
+    if not isinstance(dmp, DMP) or dmp.dim != 3:
+        raise ValueError("dmp: expected a jaxdmp.DMP of dimension 3")
+    if not isinstance(gains, Gains):
+        raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
+    _check_stable(dmp, dt)
+    if arm is None:
+        _checks.check_last_axis("scenario.start", scenario.start, 3)
+    else:
+        _check_arm_inputs(arm, scenario.start, scenario.base)
+    if goal_traj is not None:
+        goal_traj = _checks.check_finite("goal_traj", _checks.as_float_array(
+            "goal_traj", goal_traj, scenario.goal.dtype))
+        if goal_traj.shape[0] != steps or goal_traj.shape[-1] != 3:
+            raise ValueError(f"goal_traj: expected ({steps}, ..., 3), got {goal_traj.shape}")
+    if obstacle_traj is not None:
+        if not isinstance(obstacle_traj, Obstacles) or obstacle_traj.mask.shape[0] != steps:
+            raise ValueError(f"obstacle_traj: expected Obstacles with a leading axis of {steps}")
+        as_capsule(obstacle_traj.capsules, "obstacle_traj")
+    return _rollout_jit(arm, dmp, gains, scenario, steps, dt, config, goal_traj, obstacle_traj)

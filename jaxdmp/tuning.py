@@ -1,0 +1,427 @@
+"""Gradient-based tuning of the controller's gains over distributions of scenarios.
+
+The rollout is one differentiable `lax.scan`, so a smooth loss of its trajectories can be
+minimised by gradient descent in the gains (the seed tuned gamma by hand, Fig. 4, and asks the
+developer to "fine tune these parameters"). Losses (`loss_terms`, per scenario, dimensionless):
+
+- clearance: the soft minimum (log-sum-exp, temperature `temperature` m) of the signed
+  clearance over time (and arms) against the safety `margin`:
+  (softplus_T(margin - softmin_T(clearance)) / margin)^2; every link (`Trajectory.clearance`,
+  the other arms included) or, with `ee_only`, the end-effector point alone.
+- goal: pseudo-Huber of the final goal error, sqrt(1 + (|x_T - g_T| / goal_tolerance)^2) - 1.
+- path: excess path length, (sum |x_{t+1} - x_t| - S) / max(S, 0.1 m), S = |g_T - x_0|.
+- jerk: RMS of the third finite difference of x / dt^3, over `jerk_scale` (m/s^3).
+- effort: mean squared second difference of x / dt^2 (point) or first difference of qdot / dt
+  (arm), over `effort_scale`^2 (m/s^2 or rad/s^2).
+
+total = sum of weight x term. `tune` optimises log gamma and log beta (positivity by the log
+parametrisation), optionally log K, log D, log distance_decay and, for whole-arm avoidance,
+log repulsion and log margin, with any optax optimiser, one set per scenario family when
+asked (gathered per scene by `ScenarioInfo.family`). The update step is jitted once per call
+(fixed batch shapes: no recompiles) and skips non-finite updates (`optax.apply_if_finite`).
+`evaluate` gives the loss and the collision rate (scenes whose minimum clearance, every link,
+falls below 0) on held-out scenarios.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxdmp.control import ControlConfig, Gains
+from jaxdmp.dmp import DMP
+from jaxdmp.geometry import NO_CONTACT, Capsule, _separation
+from jaxdmp.rollout import Scenario, Trajectory, _rollout
+from jaxdmp.scenarios import split_key
+
+__all__ = [
+    "TUNABLE",
+    "Evaluation",
+    "LossWeights",
+    "Losses",
+    "TuneResult",
+    "evaluate",
+    "family_gains",
+    "loss_terms",
+    "tune",
+]
+
+TUNABLE = ("gamma", "beta", "distance_decay", "repulsion", "margin", "K", "D")
+PATH_FLOOR = 0.1  # m: the smallest straight distance the excess path length is relative to
+DECAY_START = 0.1  # 1/m: where a zero distance_decay starts its log (exp(-0.1 d) > 0.9, d < 1 m)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Weights and scales of the loss (data fields: a change does not recompile).
+
+    Attributes:
+        clearance, goal, path, jerk, effort: weights of the terms (see module docstring).
+        margin: safety margin of the clearance penalty, m.
+        temperature: soft-min and soft-hinge temperature, m.
+        goal_tolerance: goal error scale, m.
+        jerk_scale: m/s^3. effort_scale: m/s^2 (point) or rad/s^2 (arm).
+        ee_only: static; penalise the end effector's clearance only (the seed's controller).
+    """
+
+    clearance: float = 10.0
+    goal: float = 1.0
+    path: float = 1.0
+    jerk: float = 0.05
+    effort: float = 0.0
+    margin: float = 0.03
+    temperature: float = 0.005
+    goal_tolerance: float = 0.02
+    jerk_scale: float = 1000.0
+    effort_scale: float = 20.0
+    ee_only: bool = dataclasses.field(default=False, metadata=dict(static=True))
+
+
+class Losses(NamedTuple):
+    """Per-scenario loss terms (batch shape), dimensionless, and the hard minimum clearance
+    (every link; m) that defines a collision."""
+
+    total: jax.Array
+    clearance: jax.Array
+    goal: jax.Array
+    path: jax.Array
+    jerk: jax.Array
+    effort: jax.Array
+    min_clearance: jax.Array
+
+
+def _safe_norm(v, tiny):
+    return jnp.sqrt(jnp.sum(v * v, axis=-1) + tiny * tiny)
+
+
+def _ee_clearance(tr: Trajectory, sc: Scenario, dt, n_batch_dims):
+    """(T, ..., [A]) distance of the end-effector point after each step to the obstacles at
+    that time (the scenario's linear obstacle motion)."""
+    dtype = tr.x.dtype
+    t = (jnp.arange(tr.x.shape[0], dtype=dtype) + 1.0) * dt
+    c = sc.obstacles.capsules
+    shift = t.reshape((-1,) + (1,) * (sc.obstacle_velocity.ndim)) * sc.obstacle_velocity
+    caps = Capsule(c.a + shift, c.b + shift, jnp.broadcast_to(c.radius, shift.shape[:-1]))
+    x = tr.x  # (T, ..., [A,] 3)
+    arms = tr.x.ndim - 2 - n_batch_dims  # 1 with arms
+    if arms:
+        caps = jax.tree.map(lambda v: jnp.expand_dims(v, 1 + n_batch_dims), caps)
+        mask = jnp.expand_dims(sc.obstacles.mask, n_batch_dims)
+    else:
+        mask = sc.obstacles.mask
+    pt = Capsule(x[..., None, :], x[..., None, :], jnp.zeros(x.shape[:-1] + (1,), dtype))
+    d = _separation(pt, caps).distance
+    return jnp.min(jnp.where(mask, d, jnp.asarray(NO_CONTACT, dtype)), axis=-1)
+
+
+def _loss_terms(tr: Trajectory, sc: Scenario, dt, w: LossWeights) -> Losses:
+    dtype = tr.x.dtype
+    n_batch = sc.obstacles.mask.ndim - 1
+    tiny = 1e-9
+    temp = jnp.asarray(w.temperature, dtype)
+    margin = jnp.asarray(w.margin, dtype)
+    clear_all = tr.clearance  # (T, ..., [A])
+    clear = _ee_clearance(tr, sc, dt, n_batch) if w.ee_only else clear_all
+    # Soft minimum over time and arms (log-sum-exp: at most temperature * log N below it).
+    flat = jnp.moveaxis(clear, 0, -1).reshape(clear.shape[1:1 + n_batch] + (-1,))
+    soft_min = -temp * jax.nn.logsumexp(-flat / temp, axis=-1)
+    hinge = temp * jax.nn.softplus((margin - soft_min) / temp)
+    clearance = jnp.square(hinge / margin)
+    min_clear = jnp.min(jnp.moveaxis(clear_all, 0, -1).reshape(flat.shape), axis=-1)
+
+    def per_scene(v):  # (..., [A]) -> (...): sum over the arms of a scene
+        return v if v.ndim == n_batch else jnp.sum(v, axis=tuple(range(n_batch, v.ndim)))
+
+    x = tr.x
+    err = _safe_norm(x[-1] - tr.goal[-1], tiny)
+    goal = per_scene(jnp.sqrt(1.0 + jnp.square(err / w.goal_tolerance)) - 1.0)
+    steps = _safe_norm(jnp.diff(x, axis=0), tiny)
+    straight = _safe_norm(tr.goal[-1] - x[0], tiny)
+    # Relative excess; an arm that holds its pose (straight = 0) is scaled by PATH_FLOOR.
+    path = per_scene((jnp.sum(steps, axis=0) - straight) / jnp.maximum(straight, PATH_FLOOR))
+    d3 = jnp.diff(x, n=3, axis=0) / dt**3
+    jerk = per_scene(jnp.sqrt(jnp.mean(jnp.sum(d3 * d3, -1), axis=0) + tiny) / w.jerk_scale)
+    if tr.qdot is None:
+        acc = jnp.diff(x, n=2, axis=0) / dt**2
+    else:
+        acc = jnp.diff(tr.qdot, axis=0) / dt
+    effort = per_scene(jnp.mean(jnp.sum(acc * acc, -1), axis=0) / w.effort_scale**2)
+    total = (w.clearance * clearance + w.goal * goal + w.path * path + w.jerk * jerk
+             + w.effort * effort)
+    return Losses(total, clearance, goal, path, jerk, effort, min_clear)
+
+
+def loss_terms(trajectory: Trajectory, scenario: Scenario, dt: float,
+               weights: LossWeights = LossWeights()) -> Losses:
+    """Per-scenario loss terms of a rollout of `scenario` with step `dt` (s); see module."""
+    if not isinstance(trajectory, Trajectory) or not isinstance(scenario, Scenario):
+        raise TypeError("loss_terms: expected a jaxdmp.Trajectory and its jaxdmp.Scenario")
+    if trajectory.x.shape[0] < 4:
+        raise ValueError("loss_terms: need at least 4 steps (jerk is a third difference)")
+    return _loss_terms_jit(trajectory, scenario, dt, weights)
+
+
+_loss_terms_jit = jax.jit(_loss_terms)
+
+
+# ---------------------------------------------------------------------- parametrisation
+
+
+def family_gains(gains: Gains, family) -> Gains:
+    """Per-scene gains (B,) from per-family gains (F,) and the scenes' family index (B,)."""
+    return jax.tree.map(lambda v: jnp.take(jnp.asarray(v), jnp.asarray(family), axis=0)
+                        if jnp.ndim(v) else v, gains)
+
+
+def _start_params(gains: Gains, dmp: DMP, names, n_families):
+    dtype = jnp.result_type(gains.gamma)
+    out = {}
+    for n in names:
+        v = jnp.asarray(getattr(dmp if n in ("K", "D") else gains, n), dtype)
+        if jnp.ndim(v):
+            raise ValueError(f"{n}: tune starts from a scalar value, got shape {jnp.shape(v)}")
+        if n == "distance_decay":
+            v = jnp.maximum(v, DECAY_START)
+        if n == "gamma" and bool(v <= 0):
+            raise ValueError("gamma: tune needs a positive starting gamma (log parametrisation)")
+        out[n] = jnp.full((n_families,), jnp.log(v), dtype)
+    return out
+
+
+def _apply(params, gains: Gains, dmp: DMP, family, arm_dims: int):
+    """Gains (B,) and DMP for the scenes of a batch from the log parameters (F,)."""
+    vals = {n: jnp.exp(jnp.take(p, family, axis=0)) for n, p in params.items()}
+    g = dataclasses.replace(gains, **{n: v for n, v in vals.items() if n not in ("K", "D")})
+    if "K" in vals or "D" in vals:
+        shape = family.shape + (1,) * (1 + arm_dims)  # against positions (B, [A,] 3)
+        k = vals["K"].reshape(shape) if "K" in vals else dmp.K
+        if "D" in vals:
+            d = vals["D"].reshape(shape)
+        else:  # keep the starting damping ratio (critical stays critical)
+            d = dmp.D * jnp.sqrt(k / dmp.K)
+        dmp = dataclasses.replace(dmp, K=k, D=d)
+    return g, dmp
+
+
+def _readable(params) -> dict[str, np.ndarray]:
+    return {n: np.exp(np.asarray(p)) for n, p in params.items()}
+
+
+# ------------------------------------------------------------------------------ tuning
+
+
+class TuneResult(NamedTuple):
+    """Outcome of `tune`.
+
+    Attributes:
+        gains: tuned Gains; tuned arrays have shape (F,) with F = n_families > 1, else ().
+        dmp: the DMP with tuned K / D (K, D of shape (F, 1) per family), else the input DMP.
+        history: dict of (iterations,) arrays: loss, collision_rate, the loss terms, the tuned
+            values (gamma, beta, ...; (iterations, F) per family), seconds per step.
+        params: the log parameters, dict name -> (F,).
+        compile_s: seconds of the first step (tracing + compilation + one step).
+        compiles: number of compiled versions of the update step (1: no recompiles).
+    """
+
+    gains: Gains
+    dmp: DMP
+    history: dict
+    params: dict
+    compile_s: float
+    compiles: int
+
+
+def _draw(scenarios, key, batch_size):
+    """A mini-batch (Scenario, family) inside the jitted step, fixed shape."""
+    if callable(scenarios):
+        sc, info = scenarios(key)
+        return sc, info.family
+    sc, family = scenarios
+    n = family.shape[0]
+    if batch_size is None or batch_size >= n:
+        return sc, family
+    idx = jax.random.choice(key, n, (batch_size,), replace=False)
+    return jax.tree.map(lambda v: None if v is None else jnp.take(v, idx, axis=0), sc), \
+        jnp.take(family, idx)
+
+
+def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, arm=None,
+         config: ControlConfig = ControlConfig(), gains: Gains | None = None,
+         params: Sequence[str] = ("gamma", "beta"), weights: LossWeights = LossWeights(),
+         optimizer: optax.GradientTransformation | None = None, batch_size: int | None = None,
+         n_families: int = 1, seed: int = 0, progress: bool = True) -> TuneResult:
+    """Gradient descent on the gains over mini-batches of (training) scenarios.
+
+    Args:
+        dmp: the DMP (its K / D are tuned when "K" / "D" are in `params`).
+        scenarios: either a training pool, a tuple (Scenario, ScenarioInfo) (e.g.
+            `point_scenarios(..., split="train")`), from which `batch_size` scenes are drawn
+            each step; or a traceable sampler key -> (Scenario, ScenarioInfo) (e.g.
+            `functools.partial(sample_point, batch=64, family="mixed")`), called with a
+            fresh key of the *train* split each step (`split_key(seed, "train", "mixed")`).
+        steps, dt: rollout length (static) and step, s.
+        iterations: optimisation steps.
+        arm: None for free points, or the arm of the scenarios.
+        config: ControlConfig (static).
+        gains: starting Gains (default `jaxdmp.gains()`: the seed's gamma = 35).
+        params: names from TUNABLE to optimise (log parametrised).
+        weights: LossWeights.
+        optimizer: any optax transformation (default `optax.adam(3e-2)`), wrapped in
+            `optax.apply_if_finite` (a non-finite step is skipped).
+        batch_size: mini-batch size drawn from a pool (None: the whole pool).
+        n_families: number of gain sets; scene b uses set `ScenarioInfo.family[b]`
+            (indices must be < n_families; 1: one set for all).
+        seed: seeds the mini-batch keys (train split).
+        progress: show a tqdm bar.
+
+    Returns:
+        TuneResult.
+    """
+    from jaxdmp.control import gains as make_gains
+
+    unknown = [n for n in params if n not in TUNABLE]
+    if unknown or not params:
+        raise ValueError(f"params: expected a non-empty subset of {TUNABLE}, got {params}")
+    if not isinstance(iterations, (int, np.integer)) or iterations < 1:
+        raise ValueError(f"iterations: expected an int >= 1, got {iterations!r}")
+    if not callable(scenarios):
+        sc0, info0 = scenarios
+        if not isinstance(sc0, Scenario):
+            raise TypeError("scenarios: expected (Scenario, ScenarioInfo) or a sampler")
+        fam = np.asarray(info0.family) if n_families > 1 else np.zeros(
+            sc0.goal.shape[0], np.int32)
+        if fam.size and fam.max() >= n_families:
+            raise ValueError(f"scenarios: family index {fam.max()} >= n_families {n_families}")
+        pool = (sc0, jnp.asarray(fam, jnp.int32))
+    else:
+        pool = None
+    dtype = dmp.dtype
+    gains = make_gains(dtype=dtype) if gains is None else gains
+    gains = jax.tree.map(lambda v: jnp.asarray(v, dtype), gains)
+    theta = _start_params(gains, dmp, tuple(params), n_families)
+    opt = optax.apply_if_finite(optimizer or optax.adam(3e-2), max_consecutive_errors=20)
+    state = opt.init(theta)
+    multi = n_families > 1
+    arm_dims = 0 if arm is None else 1
+
+    def objective(theta, sc, family):
+        fam = family if multi else jnp.zeros_like(family)
+        g, d = _apply(theta, gains, dmp, fam, arm_dims)
+        tr = _rollout(arm, d, g, sc, steps, dt, config, None, None)
+        terms = _loss_terms(tr, sc, dt, weights)
+        aux = {k: jnp.mean(v) for k, v in terms._asdict().items() if k != "min_clearance"}
+        aux["collision_rate"] = jnp.mean((terms.min_clearance < 0).astype(dtype))
+        return jnp.mean(terms.total), aux
+
+    @jax.jit
+    def update(theta, state, key, pool):
+        sc, family = _draw(scenarios if pool is None else pool, key, batch_size)
+        (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(theta, sc, family)
+        updates, state = opt.update(grads, state, theta)
+        return optax.apply_updates(theta, updates), state, loss, aux
+
+    base_key = split_key(seed, "train", "mixed")
+    rows: list[dict] = []
+    bar = range(iterations)
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(bar, desc="tune", unit="step")
+    compile_s = 0.0
+    for i in bar:
+        t0 = time.perf_counter()
+        values = _readable(theta)
+        theta, state, loss, aux = update(theta, state, jax.random.fold_in(base_key, i),
+                                         pool)
+        loss = float(loss)
+        dt_step = time.perf_counter() - t0
+        if i == 0:
+            compile_s = dt_step
+        row = {"loss": loss, **{k: float(v) for k, v in aux.items() if k != "total"},
+               **{k: v.copy() for k, v in values.items()}, "seconds": dt_step}
+        rows.append(row)
+        if progress:
+            bar.set_postfix(loss=f"{loss:.3f}", collisions=f"{row['collision_rate']:.2f}")
+    history = {k: np.stack([np.asarray(r[k]) for r in rows]) for k in rows[0]}
+    if not multi:
+        history = {k: v.reshape(v.shape[0]) if v.ndim == 2 and v.shape[1] == 1 else v
+                   for k, v in history.items()}
+    final = _readable(theta)
+    squeeze = (lambda v: v[0]) if not multi else (lambda v: v)
+    tuned = dataclasses.replace(gains, **{n: jnp.asarray(squeeze(v), dtype)
+                                          for n, v in final.items() if n not in ("K", "D")})
+    out_dmp = dmp
+    if "K" in final or "D" in final:
+        k = jnp.asarray(squeeze(final["K"]), dtype) if "K" in final else dmp.K
+        d = (jnp.asarray(squeeze(final["D"]), dtype) if "D" in final
+             else dmp.D * jnp.sqrt(k / dmp.K))
+        if multi:  # (F, 1): per family, against positions (gathered by `evaluate`)
+            k = jnp.broadcast_to(k, (n_families,)).reshape(n_families, 1)
+            d = jnp.broadcast_to(d, (n_families,)).reshape(n_families, 1)
+        out_dmp = dataclasses.replace(dmp, K=k, D=d)
+    return TuneResult(tuned, out_dmp, history, {n: np.asarray(p) for n, p in theta.items()},
+                      compile_s, int(update._cache_size()))
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+class Evaluation(NamedTuple):
+    """Held-out metrics: mean loss, collision rate (fraction of scenes with minimum
+    clearance < 0), the mean of each term, and per-scene minimum clearance (B,) m."""
+
+    loss: float
+    collision_rate: float
+    terms: dict
+    min_clearance: np.ndarray
+
+
+def _evaluate(arm, dmp, gains, sc, steps, dt, config, weights):
+    tr = _rollout(arm, dmp, gains, sc, steps, dt, config, None, None)
+    return _loss_terms(tr, sc, dt, weights)
+
+
+_evaluate_jit = jax.jit(_evaluate, static_argnames=("steps", "config"))
+
+
+def evaluate(gains: Gains, dmp: DMP, scenarios, steps: int, dt: float, *, arm=None,
+             config: ControlConfig = ControlConfig(), weights: LossWeights = LossWeights(),
+             family=None) -> Evaluation:
+    """Loss and collision rate of `gains` on `scenarios` (a Scenario, or (Scenario, info)).
+
+    family: (B,) family indices to gather per-family gains (F,) and K / D (F, 1) per scene
+    (e.g. `info.family` with the gains of `tune(..., n_families=F)`); None: gains broadcast.
+    """
+    sc = scenarios[0] if isinstance(scenarios, tuple) else scenarios
+    if not isinstance(sc, Scenario):
+        raise TypeError("scenarios: expected a jaxdmp.Scenario or (Scenario, ScenarioInfo)")
+    if not isinstance(gains, Gains) or not isinstance(dmp, DMP):
+        raise TypeError("evaluate: expected jaxdmp.Gains and jaxdmp.DMP")
+    if family is not None:
+        family = jnp.asarray(family, jnp.int32)
+        gains = family_gains(gains, family)
+        shape = family.shape + (1,) * (1 + (arm is not None))
+        dmp = dataclasses.replace(dmp, **{  # per-family K, D: (F, 1), as `tune` returns them
+            n: jnp.take(getattr(dmp, n)[:, 0], family).reshape(shape) for n in ("K", "D")
+            if jnp.ndim(getattr(dmp, n)) == 2 and jnp.shape(getattr(dmp, n))[1] == 1})
+    terms = _evaluate_jit(arm, dmp, gains, sc, steps, dt, config, weights)
+    means = {k: float(jnp.mean(v)) for k, v in terms._asdict().items()
+             if k not in ("total", "min_clearance")}
+    return Evaluation(float(jnp.mean(terms.total)),
+                      float(jnp.mean(terms.min_clearance < 0)), means,
+                      np.asarray(terms.min_clearance))
+
+
+def history_curves(history: dict, keys: Sequence[str] = ("loss", "collision_rate", "gamma",
+                                                         "beta")) -> dict:
+    """The subset of a tuning history to draw with `jaxdmp.plots.plot_curve`."""
+    return {k: history[k] for k in keys if k in history}
+

@@ -1,0 +1,322 @@
+"""Closed-loop control and rollouts: free points and Gen3 arms.
+
+References: an independent NumPy integration of the point system with Rodrigues steering,
+hand-derived facts (straight-line DMP paths, limits), brute-force distances (tests/oracles),
+and the contrast between end-effector-only and whole-arm avoidance on the same scene.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdmp
+from jaxdmp.control import ControlConfig, gains
+from jaxdmp.field import BETA_PYDMP, GAMMA_PYDMP
+from jaxdmp.monitor import obstacles
+from jaxdmp.rollout import _rollout, rollout, scenario
+from tests import oracles
+from tests.test_field import rodrigues_reference
+
+RNG = np.random.default_rng(3)
+DT = 0.005
+
+
+def sphere_obstacles(centres, radii, mask=None):
+    return obstacles(jaxdmp.sphere(np.asarray(centres, float), np.asarray(radii, float)), mask)
+
+
+# ------------------------------------------------------------------ free Cartesian point
+
+
+def numpy_point_rollout(x0, goal, centres, radii, K, D, gamma, beta, steps, dt):
+    """Seed eq. 6 (simplified form, tau = 1) with the Rodrigues steering term of the closest
+    points of sphere obstacles. Semi-implicit Euler for the spring-damper; the steering term,
+    perpendicular to v, turns v by the angle dt |p| / |v| about v x p (a Rodrigues rotation
+    matrix here). Written independently of jaxdmp."""
+    x, v = np.array(x0, float), np.zeros(3)
+    xs = []
+    for _ in range(steps):
+        away = x - centres
+        closest = centres + radii[:, None] * away / np.linalg.norm(away, axis=-1, keepdims=True)
+        turned = v
+        if np.linalg.norm(v) > 0:
+            p = rodrigues_reference(x[None], v[None], closest[None], np.array([gamma]),
+                                    np.array([beta]))[0]
+            if np.linalg.norm(p) > 0:
+                k = np.cross(v, p)
+                k /= np.linalg.norm(k)
+                kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+                angle = dt * np.linalg.norm(p) / np.linalg.norm(v)
+                rot = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+                turned = rot @ v
+        v = turned + dt * (K * (goal - x) - D * v)
+        x = x + dt * v
+        xs.append(x.copy())
+    return np.array(xs)
+
+
+def test_steering_integration_is_stable_for_large_gains():
+    """gamma = 1000, beta = 1, dt = 0.01 s: an explicit Euler step of the steering term grows
+    |v| without bound (inf in ~75 steps); the exact rotation keeps everything finite."""
+    dmp = jaxdmp.dmp_params(dim=3, form="simplified")
+    obs = sphere_obstacles([[0.5, 0.02, 0.0], [0.3, -0.1, 0.05]], [0.05, 0.05])
+    tr = rollout(dmp, gains(gamma=1000.0, beta=1.0), scenario(np.zeros(3), [1.0, 0, 0], obs),
+                 300, 0.01)
+    assert np.all(np.isfinite(np.asarray(tr.x))) and np.all(np.isfinite(np.asarray(tr.v)))
+    assert np.max(np.linalg.norm(np.asarray(tr.v), axis=-1)) < 10.0
+
+
+def test_point_rollout_matches_independent_numpy_integration():
+    x0, goal = np.zeros(3), np.array([1.0, 0.0, 0.0])
+    centres = np.array([[0.5, 0.05, 0.02], [0.7, -0.2, 0.1]])
+    radii = np.array([0.1, 0.05])
+    dmp = jaxdmp.dmp_params(dim=3, form="simplified", K=100.0)
+    g = gains(gamma=GAMMA_PYDMP, beta=BETA_PYDMP)
+    tr = rollout(dmp, g, scenario(x0, goal, sphere_obstacles(centres, radii)), 200, DT)
+    # The first step starts at v = 0, where the steering term is 0 in both.
+    want = numpy_point_rollout(x0, goal, centres, radii, 100.0, 20.0, GAMMA_PYDMP, BETA_PYDMP,
+                               200, DT)
+    np.testing.assert_allclose(tr.x, want, atol=1e-9)
+
+
+def random_rotation(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+@pytest.fixture(scope="module")
+def point_batch():
+    """One compiled point rollout reused by several tests: B scenarios with a sphere on the
+    straight path (paths 1-1.5 m, radii 3-6 cm, 1-2.5 cm off the line: slightly off, since
+    exactly head-on is the term's unstable equilibrium, tested for finiteness separately),
+    each moved by a random rigid motion (the field is rotation-equivariant)."""
+    B = 64
+    length = RNG.uniform(1.0, 1.5, B)
+    off = RNG.uniform(0.01, 0.025, B)
+    radius = RNG.uniform(0.03, 0.06, B)
+    frac = RNG.uniform(0.4, 0.6, B)
+    rot = np.stack([random_rotation(RNG) for _ in range(B)])
+    shift = RNG.uniform(-0.5, 0.5, (B, 3))
+    move = lambda p: np.einsum("bij,bj->bi", rot, p) + shift  # noqa: E731
+    x0 = move(np.zeros((B, 3)))
+    goal = move(np.stack([length, 0 * length, 0 * length], -1))
+    centre = move(np.stack([frac * length, off, 0 * length], -1))
+    obs = sphere_obstacles(centre[:, None], radius[:, None])
+    free = sphere_obstacles(centre[:, None], radius[:, None], mask=np.zeros((B, 1), bool))
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    run = lambda o, gamma: rollout(dmp, gains(gamma=gamma), scenario(x0, goal, o), 400, DT)  # noqa: E731
+    return dict(x0=x0, goal=goal, centre=centre, radius=radius, run=run, obs=obs, free=free)
+
+
+def test_point_converges_without_obstacles(point_batch):
+    tr = point_batch["run"](point_batch["free"], GAMMA_PYDMP)
+    err = np.linalg.norm(np.asarray(tr.x[-1]) - point_batch["goal"], axis=-1)
+    assert err.max() < 1e-3
+
+
+def test_gamma_zero_is_the_obstacle_free_path(point_batch):
+    with_obs = point_batch["run"](point_batch["obs"], 0.0)
+    without = point_batch["run"](point_batch["free"], 0.0)
+    np.testing.assert_array_equal(with_obs.x, without.x)
+    np.testing.assert_array_equal(with_obs.field, 0.0)
+    # Hand-derived: from rest, the DMP without forcing moves on the straight line x0 -> g.
+    x0, g = point_batch["x0"], point_batch["goal"]
+    rel = np.asarray(without.x) - x0
+    line = (g - x0) / np.linalg.norm(g - x0, axis=-1, keepdims=True)
+    perp = rel - np.sum(rel * line, -1, keepdims=True) * line
+    assert np.abs(perp).max() < 1e-12
+
+
+def test_steering_avoids_the_sphere_it_would_hit(point_batch):
+    c, r = point_batch["centre"], point_batch["radius"]
+
+    def min_clearance(tr):  # brute force over the path, independent of the rollout's own
+        d = np.linalg.norm(np.asarray(tr.x) - c[None], axis=-1) - r[None]
+        return d.min(axis=0)
+
+    hit = min_clearance(point_batch["run"](point_batch["obs"], 0.0))
+    avoided_tr = point_batch["run"](point_batch["obs"], GAMMA_PYDMP)
+    avoided = min_clearance(avoided_tr)
+    assert np.all(hit < -0.005)
+    assert np.all(avoided > 0.0), avoided.min()
+    err = np.linalg.norm(np.asarray(avoided_tr.x[-1]) - point_batch["goal"], axis=-1)
+    assert err.max() < 1e-3
+    # The recorded clearance is the distance before each step to the (static) sphere.
+    x_before = np.concatenate([point_batch["x0"][None], np.asarray(avoided_tr.x[:-1])])
+    want = np.linalg.norm(x_before - c[None], axis=-1) - r[None]
+    np.testing.assert_allclose(avoided_tr.clearance, want, atol=1e-12)
+
+
+def test_moving_goal_and_moving_obstacle_point():
+    x0, goal = np.zeros(3), np.array([0.8, 0.0, 0.0])
+    steps = 600
+    t = np.arange(steps) * DT
+    goal_traj = goal + np.minimum(t, 1.0)[:, None] * np.array([0.0, 0.3, 0.1])
+    obs = sphere_obstacles([[0.4, 0.6, 0.0]], [0.05])
+    vel = np.array([[0.0, -0.4, 0.0]])
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    tr = rollout(dmp, gains(gamma=GAMMA_PYDMP), scenario(x0, goal, obs, obstacle_velocity=vel),
+                 steps, DT, goal_traj=goal_traj)
+    assert np.linalg.norm(np.asarray(tr.x[-1]) - goal_traj[-1]) < 1e-3
+    np.testing.assert_allclose(tr.goal, goal_traj)
+    # Clearance against the moving sphere, recomputed by hand.
+    x_before = np.concatenate([x0[None], np.asarray(tr.x[:-1])])
+    centre = np.array([0.4, 0.6, 0.0]) + t[:, None] * vel[0]
+    np.testing.assert_allclose(tr.clearance, np.linalg.norm(x_before - centre, axis=-1) - 0.05,
+                               atol=1e-12)
+
+
+def test_thousands_of_random_point_scenarios_are_finite():
+    """Obstacles on the exact straight line (head-on), at the start, at the goal, overlapping:
+    values and gradients (gamma, beta, K) stay finite."""
+    B, O = 2048, 4
+    x0 = RNG.uniform(-1, 1, (B, 3))
+    goal = RNG.uniform(-1, 1, (B, 3))
+    kind = RNG.integers(0, 4, (B, O))
+    lam = RNG.random((B, O, 1))
+    centres = np.where(kind[..., None] == 0, x0[:, None] + lam * (goal - x0)[:, None],  # head-on
+                       np.where(kind[..., None] == 1, x0[:, None],  # at the start
+                                np.where(kind[..., None] == 2, goal[:, None],  # at the goal
+                                         RNG.uniform(-1, 1, (B, O, 3)))))
+    radii = RNG.uniform(0.0, 0.2, (B, O))
+    obs = sphere_obstacles(centres, radii)
+    sc = scenario(x0, goal, obs)
+
+    def loss(gamma, beta, K):
+        dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", K=K)
+        tr = _rollout(None, dmp, gains(gamma=gamma, beta=beta), sc, 60, DT,
+                                     ControlConfig(), None, None)
+        return jnp.sum(tr.x) + jnp.sum(tr.clearance) + jnp.sum(tr.field), tr
+
+    (val, tr), grads = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2), has_aux=True))(
+        GAMMA_PYDMP, BETA_PYDMP, 100.0)
+    for arr in (val, tr.x, tr.v, tr.field, tr.clearance, *grads):
+        assert np.all(np.isfinite(np.asarray(arr)))
+
+
+# ------------------------------------------------------------------ Gen3 arm
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return jaxdmp.kinova_gen3_arm()
+
+
+Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0])
+ARM_STEPS, ARM_DT = 250, 0.01
+
+
+@pytest.fixture(scope="module")
+def arm_scenes(arm):
+    """Four scenes in one batch, rolled out end-effector-only and whole-arm (two compiles).
+
+    0: static goal, no obstacle; 1: a goal that moves for 1 s then stops; 2: a sphere placed
+    where link 4 (forearm) passes when the arm moves obstacle-free, far from the end-effector
+    path; 3: a singular start (arm stretched upright) with a goal near the workspace boundary.
+    """
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    x0 = np.asarray(arm.kinematics(jnp.asarray(Q0)).ee_pose[:3, 3])
+    goal = x0 + np.array([-0.1, 0.35, 0.1])
+    empty = sphere_obstacles([[0.0, 0.0, 0.0]], [0.0], mask=np.zeros(1, bool))
+    free = rollout(dmp, gains(), scenario(Q0[None], goal[None], empty), ARM_STEPS, ARM_DT,
+                   arm=arm, config=ControlConfig(whole_arm=False))
+    caps = arm.kinematics(free.q[ARM_STEPS // 2, 0]).capsules
+    centre = np.asarray(caps.a[4] + caps.b[4]) / 2  # the forearm mid-point at mid-motion
+
+    t = np.arange(ARM_STEPS) * ARM_DT
+    goals = np.stack([
+        np.broadcast_to(goal, (ARM_STEPS, 3)),
+        goal + np.minimum(t, 1.0)[:, None] * np.array([0.0, -0.2, 0.05]),
+        np.broadcast_to(goal, (ARM_STEPS, 3)),
+        np.broadcast_to([0.3, 0.1, 1.0], (ARM_STEPS, 3)),
+    ], axis=1)[:, :, None, :]  # (T, B, A=1, 3)
+    q0 = np.stack([Q0, Q0, Q0, np.zeros(7)])[:, None, :]
+    mask = np.array([[False], [False], [True], [False]])
+    obs = sphere_obstacles(np.broadcast_to(centre, (4, 1, 3)), np.full((4, 1), 0.04), mask)
+    sc = scenario(q0, goals[0], obs)
+    out = {}
+    for whole in (False, True):
+        out[whole] = rollout(dmp, gains(), sc, ARM_STEPS, ARM_DT, arm=arm,
+                             config=ControlConfig(whole_arm=whole), goal_traj=goals)
+    return dict(out=out, goals=goals, centre=centre, x0=x0)
+
+
+def test_arm_reaches_static_and_moving_goals(arm, arm_scenes):
+    for whole, tr in arm_scenes["out"].items():
+        ee = np.asarray(arm.kinematics(tr.q[-1]).ee_pose[..., :3, 3])  # exact FK of final q
+        err = np.linalg.norm(ee - arm_scenes["goals"][-1], axis=-1)[:, 0]
+        assert err[0] < 1e-3 and err[1] < 1e-3, (whole, err)
+        assert err[2] < 1e-3, (whole, err)  # also with the obstacle next to the forearm
+
+
+def test_whole_arm_avoidance_keeps_links_clear(arm, arm_scenes):
+    """Scene 2: end-effector-only avoidance lets the forearm hit the sphere; whole-arm
+    avoidance keeps every link clear. Checked by brute force on the final link capsules."""
+    centre = arm_scenes["centre"]
+
+    def min_link_clearance(tr):
+        caps = arm.kinematics(tr.q[:, 2, 0]).capsules
+        a, b, r = (np.asarray(v) for v in (caps.a, caps.b, caps.radius))
+        return min(oracles.capsule_distance(a[k, i], b[k, i], r[k, i], centre, centre, 0.04)
+                   for k in range(0, ARM_STEPS, 5) for i in range(arm.n_links))
+
+    ee_only = min_link_clearance(arm_scenes["out"][False])
+    whole = min_link_clearance(arm_scenes["out"][True])
+    assert ee_only < -0.02, ee_only
+    assert whole > 0.0, whole
+    assert float(arm_scenes["out"][True].clearance[:, 2].min()) > 0.0
+
+
+def test_arm_limits_and_singular_start(arm, arm_scenes):
+    qd_max = np.asarray(arm.qd_max)
+    lo, hi, lim = (np.asarray(v) for v in (arm.q_lower, arm.q_upper, arm.limited))
+    for tr in arm_scenes["out"].values():
+        q, qd = np.asarray(tr.q), np.asarray(tr.qdot)
+        assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
+        assert np.max(np.abs(qd) / qd_max) <= 1.0 + 1e-9  # velocity limits, uniform scaling
+        assert np.all(q[..., lim] >= lo[lim] - 1e-12) and np.all(q[..., lim] <= hi[lim] + 1e-12)
+        # The singular start (scene 3) moves off the singularity towards its goal.
+        ee = np.asarray(arm.kinematics(tr.q[-1, 3]).ee_pose[..., :3, 3])
+        start = np.asarray(arm.kinematics(jnp.zeros(7)).ee_pose[:3, 3])
+        goal = arm_scenes["goals"][-1, 3, 0]
+        assert np.linalg.norm(ee - goal) < 0.5 * np.linalg.norm(start - goal)
+
+
+def test_gamma_zero_arm_ee_only_ignores_obstacles(arm):
+    """With gamma = 0 and end-effector-only avoidance the obstacles change nothing."""
+    x0 = np.asarray(arm.kinematics(jnp.asarray(Q0)).ee_pose[:3, 3])
+    goal = x0 + np.array([0.0, 0.2, 0.0])
+    obs = sphere_obstacles([[x0[0], x0[1] + 0.1, x0[2]]], [0.05])
+    free = sphere_obstacles([[x0[0], x0[1] + 0.1, x0[2]]], [0.05], mask=np.zeros(1, bool))
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    cfg = ControlConfig(whole_arm=False)
+    a = rollout(dmp, gains(gamma=0.0), scenario(Q0[None], goal[None], obs), 50, ARM_DT, arm=arm,
+                config=cfg)
+    b = rollout(dmp, gains(gamma=0.0), scenario(Q0[None], goal[None], free), 50, ARM_DT,
+                arm=arm, config=cfg)
+    np.testing.assert_array_equal(a.q, b.q)
+
+
+def test_bad_rollout_input(arm):
+    dmp = jaxdmp.dmp_params(dim=3)
+    obs = sphere_obstacles([[0.0, 0.0, 0.0]], [0.1])
+    sc = scenario(np.zeros(3), np.ones(3), obs)
+    with pytest.raises(ValueError, match="steps"):
+        rollout(dmp, gains(), sc, 0, DT)
+    with pytest.raises(ValueError, match="dt"):
+        rollout(dmp, gains(), sc, 10, -1.0)
+    with pytest.raises(ValueError, match="too large for these gains"):
+        rollout(jaxdmp.dmp_params(dim=3, K=1e6), gains(), sc, 10, 0.01)
+    with pytest.raises(TypeError, match="gains"):
+        rollout(dmp, 35.0, sc, 10, DT)
+    with pytest.raises(ValueError, match="q: last axis"):
+        rollout(dmp, gains(), sc, 10, DT, arm=arm)
+    with pytest.raises(ValueError, match="goal_traj"):
+        rollout(dmp, gains(), sc, 10, DT, goal_traj=np.zeros((9, 3)))
+    with pytest.raises(ValueError, match="beta"):
+        gains(beta=-1.0)
+    with pytest.raises(ValueError, match="margin"):
+        gains(margin=0.0)
+    with pytest.raises(ValueError, match="goal: values must be finite"):
+        scenario(np.zeros(3), np.array([np.nan, 0, 0]), obs)

@@ -1,0 +1,214 @@
+"""Collision monitor against brute-force enumeration over the same world capsules."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdmp
+from jaxdmp.monitor import (
+    Monitor,
+    MonitorConfig,
+    Obstacles,
+    _monitor,
+    _monitor_jit,
+    monitor,
+    obstacles,
+)
+from tests import oracles
+
+RNG = np.random.default_rng(7)
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return jaxdmp.kinova_gen3_arm()
+
+
+def random_q(arm, shape):
+    lo = np.where(np.asarray(arm.limited), np.asarray(arm.q_lower), -np.pi)
+    hi = np.where(np.asarray(arm.limited), np.asarray(arm.q_upper), np.pi)
+    return RNG.uniform(lo, hi, (*shape, arm.dof))
+
+
+def random_obstacles(shape, capacity, frac=0.7):
+    c = RNG.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.2], (*shape, capacity, 3))
+    b = c + RNG.normal(0, 0.1, c.shape) * (RNG.random((*shape, capacity, 1)) < 0.5)
+    r = RNG.uniform(0.02, 0.12, (*shape, capacity))
+    mask = RNG.random((*shape, capacity)) < frac
+    return jaxdmp.Capsule(c, b, r), mask
+
+
+def world_capsules(arm, q, base=None):
+    """World link capsules as NumPy (the FK is tested on its own in test_kinematics)."""
+    caps = arm.kinematics(jnp.asarray(q), base).capsules
+    return np.asarray(caps.a), np.asarray(caps.b), np.asarray(caps.radius)
+
+
+def oracle_d(c1, i, c2, j):
+    return oracles.capsule_distance(c1[0][i], c1[1][i], c1[2][i], c2[0][j], c2[1][j], c2[2][j])
+
+
+def test_link_obstacle_nearest_and_self_collision(arm):
+    B, O = 4, 12
+    q = random_q(arm, (B, 1))
+    caps, mask = random_obstacles((B,), O)
+    mask[1] = False  # a scene without obstacles
+    res = monitor(arm, q, obstacles(caps, mask), config=MonitorConfig(all_pairs=True))
+    L = arm.n_links
+    assert res.obstacle.separation.distance.shape == (B, 1, L)
+    ob = (np.asarray(caps.a), np.asarray(caps.b), np.asarray(caps.radius))
+    for bi in range(B):
+        link = tuple(v[0, 0] for v in world_capsules(arm, q[bi:bi + 1]))
+        obs_b = tuple(v[bi] for v in ob)
+        self_d = []
+        for k in range(L):
+            d = np.array([oracle_d(link, k, obs_b, j) if mask[bi, j] else np.inf
+                          for j in range(O)])
+            got = res.obstacle
+            if np.isfinite(d).any():
+                assert int(got.index[bi, 0, k]) == int(np.argmin(d))
+                assert abs(float(got.separation.distance[bi, 0, k]) - d.min()) < 1e-10
+            else:
+                assert not bool(got.valid[bi, 0, k])
+                assert float(got.separation.distance[bi, 0, k]) == jaxdmp.NO_CONTACT
+            allp = np.asarray(res.all_obstacles.distance[bi, 0, k])
+            np.testing.assert_allclose(allp, np.where(np.isfinite(d), d, jaxdmp.NO_CONTACT),
+                                       atol=1e-10)
+        for p, (i, j) in enumerate(arm.self_pairs):
+            want = oracle_d(link, i, link, j)
+            self_d.append(want)
+            assert abs(float(res.self_collision.distance[bi, 0, p]) - want) < 1e-10
+        want_clear = min(min(self_d), min(
+            (oracle_d(link, k, obs_b, j) for k in range(L) for j in range(O) if mask[bi, j]),
+            default=np.inf))
+        assert abs(float(res.clearance[bi, 0]) - want_clear) < 1e-10
+
+
+def test_arm_arm_distances_two_bases(arm):
+    """Dual arm: every link of one arm against every link of the other, no re-packing."""
+    B, A = 3, 2
+    q = random_q(arm, (B, A))
+    base = np.tile(np.eye(4), (B, A, 1, 1))
+    base[:, 1, :3, 3] = [0.0, 0.6, 0.0]  # second Gen3 60 cm to the side
+    caps, mask = random_obstacles((B,), 4, frac=0.0)  # no obstacles: arm-arm only
+    res = monitor(arm, q, obstacles(caps, mask), base=base)
+    L = arm.n_links
+    world = world_capsules(arm, q, jnp.asarray(base))
+    for bi in range(B):
+        for a in range(A):
+            other = 1 - a
+            me = tuple(v[bi, a] for v in world)
+            them = tuple(v[bi, other] for v in world)
+            for k in range(L):
+                d = np.array([oracle_d(me, k, them, j) for j in range(L)])
+                got = res.arm_arm
+                assert int(got.index[bi, a, k]) == other * L + int(np.argmin(d))
+                assert abs(float(got.separation.distance[bi, a, k]) - d.min()) < 1e-10
+
+
+def test_end_effector_query_is_a_subset(arm):
+    q = random_q(arm, (5, 1))
+    caps, mask = random_obstacles((5,), 8)
+    obs = obstacles(caps, mask)
+    full = monitor(arm, q, obs)
+    last = arm.n_links - 1
+    ee = monitor(arm, q, obs, config=MonitorConfig(links=(last,), self_collision=False))
+    np.testing.assert_allclose(ee.obstacle.separation.distance[..., 0],
+                               full.obstacle.separation.distance[..., last], atol=1e-12)
+    assert ee.self_collision is None
+
+
+def test_obstacles_broadcast_against_scene_batch(arm):
+    """One obstacle set shared by a (2, 3) batch of single-arm scenes."""
+    q = random_q(arm, (2, 3, 1))
+    caps, mask = random_obstacles((), 6)
+    res = monitor(arm, q, obstacles(caps, mask))
+    assert res.obstacle.index.shape == (2, 3, 1, arm.n_links)
+    one = monitor(arm, q[1, 2], obstacles(caps, mask))
+    np.testing.assert_allclose(res.obstacle.separation.distance[1, 2],
+                               one.obstacle.separation.distance, atol=1e-12)
+
+
+def test_padding_and_masks_do_not_recompile(arm):
+    mon = Monitor(arm, capacity=8, dtype=np.float64)
+    q = random_q(arm, (1,))[0]
+    mon.update_pose(q)
+    h = mon.add_sphere([0.3, 0.0, 0.5], 0.05)
+    d0 = mon.distance_to_objects()
+    size = _monitor_jit._cache_size()
+    h2 = mon.add_capsule([0.0, 0.4, 0.3], [0.1, 0.4, 0.6], 0.03)
+    mon.move(h, [0.35, 0.05, 0.45])
+    mon.remove(h2)
+    mon.update_pose(q + 0.1)
+    d1 = mon.distance_to_objects()
+    mon.distance_between_arm_links()
+    assert _monitor_jit._cache_size() == size
+    assert d0.shape == d1.shape == (1, arm.n_links)
+    # Values: against brute force for the final state (one sphere).
+    link = tuple(v[0] for v in world_capsules(arm, (q + 0.1)[None]))
+    c = np.array([0.35, 0.05, 0.45])
+    for k in range(arm.n_links):
+        want = oracles.capsule_distance(link[0][k], link[1][k], link[2][k], c, c, 0.05)
+        assert abs(d1[0, k] - want) < 1e-10
+
+
+def test_monitor_grows_capacity(arm):
+    mon = Monitor(arm, capacity=2, dtype=np.float64)
+    for i in range(5):
+        mon.add_sphere([0.5, 0.1 * i, 0.5], 0.02)
+    assert mon.capacity == 8
+    d = mon.distance_to_objects()
+    link = tuple(v[0] for v in world_capsules(arm, np.zeros((1, arm.dof))))
+    k = arm.n_links - 1
+    want = min(oracles.capsule_distance(link[0][k], link[1][k], link[2][k],
+                                        np.array([0.5, 0.1 * i, 0.5]),
+                                        np.array([0.5, 0.1 * i, 0.5]), 0.02) for i in range(5))
+    assert abs(d[0, k] - want) < 1e-10
+
+
+def test_jit_grad_through_monitor(arm):
+    """Clearance is differentiable in q and in the obstacle positions."""
+    caps, mask = random_obstacles((), 6, frac=1.0)
+    q = jnp.asarray(random_q(arm, (1,)))
+
+    def f(q, c):
+        obs = Obstacles(jaxdmp.Capsule(c, c, caps.radius), jnp.asarray(mask))
+        return jnp.sum(_monitor(arm, q, obs, None, MonitorConfig()).obstacle
+                       .separation.distance)
+
+    gq, gc = jax.grad(f, argnums=(0, 1))(q, jnp.asarray(caps.a))
+    assert np.all(np.isfinite(gq)) and np.all(np.isfinite(gc))
+    eps = 1e-6
+    for j in range(arm.dof):
+        dq = jnp.zeros_like(q).at[0, j].set(eps)
+        fd = (f(q + dq, jnp.asarray(caps.a)) - f(q - dq, jnp.asarray(caps.a))) / (2 * eps)
+        assert abs(float(fd) - float(gq[0, j])) < 1e-5
+
+
+def test_bad_input(arm):
+    caps, mask = random_obstacles((), 4)
+    obs = obstacles(caps, mask)
+    with pytest.raises(ValueError, match="q: last axis must have size 7"):
+        monitor(arm, np.zeros((1, 6)), obs)
+    with pytest.raises(ValueError, match="arm axis"):
+        monitor(arm, np.zeros(7), obs)
+    with pytest.raises(ValueError, match="q: values must be finite"):
+        monitor(arm, np.full((1, 7), np.nan), obs)
+    with pytest.raises(TypeError, match="obstacles"):
+        monitor(arm, np.zeros((1, 7)), caps)
+    with pytest.raises(ValueError, match="config.links"):
+        monitor(arm, np.zeros((1, 7)), obs, config=MonitorConfig(links=(99,)))
+    with pytest.raises(ValueError, match="base"):
+        monitor(arm, np.zeros((1, 7)), obs, base=np.eye(3))
+    with pytest.raises(ValueError, match="radius"):
+        obstacles(jaxdmp.Capsule(np.zeros((2, 3)), np.zeros((2, 3)), np.array([0.1, -0.1])))
+    with pytest.raises(ValueError, match="capacity"):
+        obstacles(caps, mask, capacity=2)
+    mon = Monitor(arm, capacity=2)
+    with pytest.raises(KeyError):
+        mon.remove(0)
+    with pytest.raises(ValueError, match="radius"):
+        mon.add_sphere([0, 0, 0], -1.0)
+    with pytest.raises(ValueError, match="q"):
+        mon.update_pose(np.zeros(3))

@@ -1,0 +1,314 @@
+"""Scenario generators and gradient tuning of the gains.
+
+References: brute-force NumPy distances and line geometry for the generators; central finite
+differences (float64) for the gradients through the rollout; the seed's gamma = 35 and the
+published gamma = 1000, beta = 20/pi as the baselines the tuned gains must beat on held-out
+scenes that tuning never saw.
+"""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdmp
+from jaxdmp import scenarios as S
+from jaxdmp import tuning as T
+from jaxdmp.control import ControlConfig, gains
+from jaxdmp.field import BETA_PYDMP, GAMMA_PYDMP, GAMMA_SEED
+
+F32 = jnp.float32
+# Spheres of radius 2-12 cm on and near 0.5-1.5 m straight paths (the published gains fail
+# about 15 % of them); none exactly on the line (that is the term's unstable equilibrium).
+SPHERES = S.ObstacleSpec(capacity=4, capsule=0.0, on_line=0.0)
+STEPS, DT = 300, 0.005
+# Spheres and bars, some exactly on the line, all three families (one compiled generator).
+FIELD = S.ObstacleSpec(capacity=6, n_obstacles=(2, 5), on_line=0.3, offset=(0.0, 1.0))
+
+
+def segment_distance(p, a, b):
+    """NumPy: distance from points p (..., 3) to segments a-b (..., 3)."""
+    ab = b - a
+    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-30), 0, 1)
+    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+
+
+# ------------------------------------------------------------------------ scenarios
+
+
+def spheres(seed, split):  # the batch and spec of the tuning fixture: one compile
+    return S.point_scenarios(256, seed=seed, split=split, spec=SPHERES, dtype=F32)
+
+
+@pytest.fixture(scope="module")
+def field():
+    return S.point_scenarios(256, seed=1, split="test", family="mixed", spec=FIELD, dtype=F32)
+
+
+def test_splits_are_deterministic_and_disjoint():
+    a, _ = spheres(3, "train")
+    b, _ = spheres(3, "train")
+    c, _ = spheres(3, "test")
+    np.testing.assert_array_equal(a.start, b.start)
+    np.testing.assert_array_equal(a.obstacles.capsules.a, b.obstacles.capsules.a)
+    # No held-out start equals any training start of this seed or of the neighbouring seeds.
+    train = np.concatenate([np.asarray(spheres(s, "train")[0].start) for s in (2, 3, 4)])
+    gap = np.linalg.norm(np.asarray(c.start)[:, None] - train[None], axis=-1)
+    assert gap.min() > 1e-4
+    with pytest.raises(ValueError, match="split"):
+        S.split_key(0, "validation")
+
+
+def test_point_field_geometry(field):
+    spec = FIELD
+    sc, info = field
+    x0, goal = np.asarray(sc.start, float), np.asarray(sc.goal, float)
+    length = np.linalg.norm(goal - x0, axis=-1)
+    assert np.all((length >= 0.5 - 1e-6) & (length <= 1.5 + 1e-6))
+    np.testing.assert_allclose(info.length, length, rtol=1e-5)
+    caps = sc.obstacles.capsules
+    a, b, r = (np.asarray(v, float) for v in (caps.a, caps.b, caps.radius))
+    mask = np.asarray(sc.obstacles.mask)
+    assert mask.shape == (256, 6) and np.all(mask.sum(-1) == np.asarray(info.n_obstacles))
+    assert np.all(mask.sum(-1) <= 5)
+    # Start and goal are clear of every present obstacle by keep_clear (at t = 0).
+    for p in (x0, goal):
+        d = segment_distance(p[:, None], a, b) - r
+        assert np.all(d[mask] > spec.keep_clear - 1e-6)
+    # Static obstacles sit on or near the line: the axis (a sphere's centre) within
+    # offset_max radii (exactly on it for the on_line ones), their middle between the ends.
+    static = np.asarray(info.family) != S.FAMILIES.index("crossing")
+    mask = mask & static[:, None]
+    centre = 0.5 * (a + b)
+    line = segment_distance(centre, x0[:, None], goal[:, None])
+    assert np.all(line[mask] <= r[mask] * spec.offset[1] + 1e-5)
+    assert np.mean(line[mask] < 1e-6) > 0.15
+    bar = np.linalg.norm(b - a, axis=-1) > 0
+    u = (goal - x0) / length[:, None]
+    ax = (b - a) / np.maximum(np.linalg.norm(b - a, axis=-1, keepdims=True), 1e-12)
+    assert np.all(np.abs(np.sum(ax * u[:, None], -1))[bar & mask] < 1e-5)  # bars across
+
+
+def test_moving_families(field):
+    sc, info = field
+    fam = np.asarray(info.family)
+    assert set(np.unique(fam)) == {0, 1, 2}
+    ov = np.linalg.norm(np.asarray(sc.obstacle_velocity), axis=-1)
+    gv = np.linalg.norm(np.asarray(sc.goal_velocity), axis=-1)
+    crossing, moving_goal = fam == S.FAMILIES.index("crossing"), fam == S.FAMILIES.index(
+        "moving_goal")
+    spec = FIELD
+    assert np.all((ov[crossing] >= spec.speed[0] - 1e-6) & (ov[crossing] <= spec.speed[1]))
+    assert np.all(ov[~crossing] == 0)
+    assert np.all((gv[moving_goal] >= spec.goal_speed[0] - 1e-6)
+                  & (gv[moving_goal] <= spec.goal_speed[1] + 1e-6))
+    assert np.all(gv[~moving_goal] == 0)
+    # Crossing obstacles move perpendicular to the line and pass through it (at the time the
+    # nominal DMP gets there), starting away from it.
+    x0, goal = np.asarray(sc.start), np.asarray(sc.goal)
+    u = (goal - x0) / np.linalg.norm(goal - x0, axis=-1, keepdims=True)
+    v = np.asarray(sc.obstacle_velocity)[crossing]
+    assert np.all(np.abs(np.sum(v * u[crossing][:, None], -1)) < 1e-5)
+    c0 = 0.5 * np.asarray(sc.obstacles.capsules.a + sc.obstacles.capsules.b)[crossing]
+    t = np.linspace(0, 1.5, 151)[:, None, None, None]
+    rel = c0 + t * v - x0[crossing][:, None]
+    perp = rel - np.sum(rel * u[crossing][:, None], -1, keepdims=True) * u[crossing][:, None]
+    dist = np.linalg.norm(perp, axis=-1)  # (T, Bc, O)
+    m = np.asarray(sc.obstacles.mask)[crossing]
+    assert np.all((dist.min(0) <= 0.005)[m])
+    assert np.all((dist[0] > 0.01)[m])
+
+
+def test_dual_arm_scenes_start_clear():
+    arm = jaxdmp.kinova_gen3_arm()
+    sc, info = S.arm_scenarios(arm, 4, seed=0, split="test", n_arms=2, moving="both",
+                               dtype=F32)
+    assert sc.start.shape == (4, 2, 7) and sc.goal.shape == (4, 2, 3)
+    assert sc.base.shape == (4, 2, 4, 4) and np.all(np.asarray(info.moving))
+    np.testing.assert_allclose(np.asarray(sc.base)[:, :, 1, 3], [[-0.3, 0.3]] * 4, atol=1e-6)
+    caps = arm.kinematics(sc.start, sc.base).capsules  # (B, A, L)
+    la, lb, lr = (np.asarray(v, float) for v in (caps.a, caps.b, caps.radius))
+    oa, ob, orad = (np.asarray(v, float) for v in (sc.obstacles.capsules.a,
+                                                   sc.obstacles.capsules.b,
+                                                   sc.obstacles.capsules.radius))
+    mask = np.asarray(sc.obstacles.mask)
+    # Brute force: sample points along each link segment against every obstacle segment.
+    s = np.linspace(0, 1, 41)[:, None]
+    for i in range(4):
+        pts = (la[i].reshape(-1, 1, 3) + s * (lb[i] - la[i]).reshape(-1, 1, 3))  # (AL, S, 3)
+        for j in np.flatnonzero(mask[i]):
+            d = segment_distance(pts, oa[i, j], ob[i, j]) - lr[i].reshape(-1, 1) - orad[i, j]
+            assert d.min() > 0.02 - 1e-3
+
+
+# ------------------------------------------------------------------------------ losses
+
+
+@pytest.mark.parametrize("arms", [0, 2])
+def test_end_effector_clearance_matches_brute_force(arms):
+    """The EE-only clearance of the loss: the point after step t against the obstacles moved
+    to time (t + 1) dt, masked ones ignored; free point (T, B) and two arms (T, B, A)."""
+    rng = np.random.default_rng(7)
+    n_t, n_b, n_o, dt = 6, 3, 3, 0.1
+    lead = (n_t, n_b, arms) if arms else (n_t, n_b)
+    x = rng.normal(size=(*lead, 3))
+    a, b = rng.normal(size=(n_b, n_o, 3)), rng.normal(size=(n_b, n_o, 3))
+    b[:, 0] = a[:, 0]  # a sphere
+    r = rng.uniform(0.05, 0.2, (n_b, n_o))
+    mask = np.ones((n_b, n_o), bool)
+    mask[1, 2] = False
+    vel = rng.normal(size=(n_b, n_o, 3))
+    start = np.zeros((n_b, arms, 7)) if arms else np.zeros((n_b, 3))
+    sc = jaxdmp.scenario(start, np.zeros((n_b, arms, 3)) if arms else np.zeros((n_b, 3)),
+                         jaxdmp.obstacles(jaxdmp.Capsule(a, b, r), mask),
+                         obstacle_velocity=vel)
+    zeros = np.zeros_like(x)
+    tr = jaxdmp.Trajectory(x, zeros, None, None, zeros, np.zeros(lead), zeros)
+    got = np.asarray(jax.jit(T._ee_clearance, static_argnums=3)(tr, sc, dt, 1))
+    want = np.full(lead, np.inf)
+    for t in range(n_t):
+        shift = vel * (t + 1) * dt
+        for i in range(n_b):
+            for j in np.flatnonzero(mask[i]):
+                p = x[t, i]
+                d = segment_distance(p, a[i, j] + shift[i, j], b[i, j] + shift[i, j]) - r[i, j]
+                want[t, i] = np.minimum(want[t, i], d)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- tuning
+
+
+@pytest.fixture(scope="module")
+def tuned():
+    """Tune gamma and beta from the published gains on training scenes (float32), evaluate
+    the seed's, the published and the tuned gains on held-out scenes: one compile each."""
+    dmp = jaxdmp.dmp_params(dim=3, dtype=F32)
+    train = S.point_scenarios(256, seed=0, split="train", spec=SPHERES, dtype=F32)
+    test = S.point_scenarios(256, seed=0, split="test", spec=SPHERES, dtype=F32)
+    start = gains(gamma=GAMMA_PYDMP, beta=BETA_PYDMP, dtype=F32)
+    res = T.tune(dmp, train, STEPS, DT, iterations=40, gains=start, batch_size=32,
+                 progress=False)
+    rows = {
+        "seed (gamma 35)": T.evaluate(gains(gamma=GAMMA_SEED, dtype=F32), dmp, test, STEPS, DT),
+        "published (1000, 20/pi)": T.evaluate(start, dmp, test, STEPS, DT),
+        "tuned": T.evaluate(res.gains, res.dmp, test, STEPS, DT),
+    }
+    return res, rows
+
+
+def test_tuned_gains_beat_seed_and_published_on_held_out(tuned):
+    res, rows = tuned
+    print(f"\nheld-out point scenes (256, spheres r 2-12 cm on/near 0.5-1.5 m paths); tuned "
+          f"gamma = {float(res.gains.gamma):.1f}, beta = {float(res.gains.beta):.3f}")
+    print(f"{'gains':26s} {'collision rate':>15s} {'loss':>9s} {'min clearance q05 [m]':>22s}")
+    for name, ev in rows.items():
+        print(f"{name:26s} {ev.collision_rate:15.3f} {ev.loss:9.3f} "
+              f"{np.quantile(ev.min_clearance, 0.05):22.4f}")
+    tuned_ev = rows["tuned"]
+    for name in ("seed (gamma 35)", "published (1000, 20/pi)"):
+        assert tuned_ev.collision_rate < rows[name].collision_rate, name
+        assert tuned_ev.loss < rows[name].loss, name
+    assert rows["published (1000, 20/pi)"].collision_rate > 0.05  # the motivation holds
+    assert res.compiles == 1  # one compiled update step for every iteration
+
+
+def test_loss_decreases_on_average(tuned):
+    res, _ = tuned
+    loss = res.history["loss"]
+    assert loss.shape == (40,) and np.all(np.isfinite(loss))
+    windows = loss.reshape(4, 10).mean(axis=1)
+    print("\nwindowed mean training loss:", np.round(windows, 3))
+    assert windows[-1] < 0.5 * windows[0]
+    # Monotone on average: no window exceeds the previous one by more than mini-batch noise.
+    assert np.all(windows[1:] <= windows[:-1] * 1.3 + 0.05)
+    assert res.history["gamma"].shape == (40,) and res.history["gamma"][0] == pytest.approx(
+        GAMMA_PYDMP, rel=1e-5)
+
+
+def test_per_family_gains_and_sampler(field):
+    """A traceable sampler drawing 'mixed' scenes inside the step, one gain set per family."""
+    sampler = functools.partial(S.sample_point, batch=8, family="mixed", spec=SPHERES,
+                                dtype=F32)
+    dmp = jaxdmp.dmp_params(dim=3, dtype=F32)
+    res = T.tune(dmp, sampler, 40, 0.02, iterations=3, gains=gains(gamma=500.0, dtype=F32),
+                 params=("gamma", "beta", "K"), n_families=3, progress=False)
+    assert res.gains.gamma.shape == (3,) and res.dmp.K.shape == (3, 1)
+    assert res.history["gamma"].shape == (3, 3) and res.compiles == 1
+    test, info = field
+    ev = T.evaluate(res.gains, res.dmp, (test, info), 40, 0.02, family=info.family)
+    # Gathered per scene, the gains equal those of each scene's family.
+    per_scene = T.family_gains(res.gains, info.family)
+    np.testing.assert_array_equal(per_scene.gamma, np.asarray(res.gains.gamma)[info.family])
+    assert np.isfinite(ev.loss) and 0.0 <= ev.collision_rate <= 1.0
+
+
+# -------------------------------------------------------------------------- gradients
+
+
+def central_differences(f, x, h):
+    out = []
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = h
+        out.append((f(x + e) - f(x - e)) / (2 * h))
+    return np.array(out)
+
+
+def test_point_gradients_match_finite_differences():
+    spec = dataclasses.replace(SPHERES, offset=(0.3, 1.0), n_obstacles=(1, 2))
+    sc, _ = S.point_scenarios(4, seed=5, split="test", spec=spec, dtype=jnp.float64)
+    dmp = jaxdmp.dmp_params(dim=3, dtype=jnp.float64)
+    w = T.LossWeights(margin=0.1)
+
+    def loss(theta):  # log gamma, log beta, K through the public functions
+        g = gains(gamma=jnp.exp(theta[0]), beta=jnp.exp(theta[1]), dtype=jnp.float64)
+        d = dataclasses.replace(dmp, K=theta[2], D=2.0 * jnp.sqrt(theta[2]))
+        tr = jaxdmp.rollout(d, g, sc, 120, 0.01)
+        return jnp.mean(T.loss_terms(tr, sc, 0.01, w).total)
+
+    f = jax.jit(jax.value_and_grad(loss))
+    theta = np.array([np.log(800.0), np.log(5.0), 140.0])
+    value, grad = f(theta)
+    fd = central_differences(lambda t: float(f(t)[0]), theta, 1e-5)
+    print("\npoint: loss", float(value), "grad", np.asarray(grad), "central FD", fd)
+    assert np.all(np.abs(np.asarray(grad)) > 1e-6)
+    np.testing.assert_allclose(grad, fd, rtol=2e-5, atol=1e-9)
+
+
+def test_arm_gradients_match_finite_differences():
+    """Whole-arm avoidance of a Gen3: one scene, 20 steps, an obstacle near the forearm and one
+    near the end-effector path (repulsion and steering both act)."""
+    arm = jaxdmp.kinova_gen3_arm()
+    q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0])
+    kin = arm.kinematics(q0)
+    x0 = np.asarray(kin.ee_pose[:3, 3])
+    goal = x0 + np.array([-0.1, 0.35, 0.1])
+    fore = np.asarray(0.5 * (kin.capsules.a[4] + kin.capsules.b[4]))
+    centres = np.stack([fore + np.array([0.0, 0.12, 0.0]),
+                        x0 + 0.15 * (goal - x0) + np.array([0.0, 0.02, -0.06])])
+    obs = jaxdmp.obstacles(jaxdmp.sphere(centres[None], np.array([[0.04, 0.03]])))
+    sc = jaxdmp.scenario(q0[None, None], goal[None, None], obs)
+    dmp = jaxdmp.dmp_params(dim=3, dtype=jnp.float64)
+    w = T.LossWeights(margin=0.15)
+    cfg = ControlConfig(whole_arm=True)
+
+    def loss(theta):  # log gamma, log beta, K, log repulsion
+        g = gains(gamma=jnp.exp(theta[0]), beta=jnp.exp(theta[1]), repulsion=jnp.exp(theta[3]),
+                  dtype=jnp.float64)
+        d = dataclasses.replace(dmp, K=theta[2], D=2.0 * jnp.sqrt(theta[2]))
+        tr = jaxdmp.rollout(d, g, sc, 20, 0.01, arm=arm, config=cfg)
+        terms = T.loss_terms(tr, sc, 0.01, w)
+        return jnp.mean(terms.total), terms.min_clearance
+
+    f = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    theta = np.array([np.log(1000.0), np.log(BETA_PYDMP), 156.25, 0.0])
+    (value, min_clear), grad = f(theta)
+    assert float(min_clear[0]) < 0.15  # the clearance penalty is active
+    fd = central_differences(lambda t: float(f(t)[0][0]), theta, 1e-5)
+    print("\narm: loss", float(value), "grad", np.asarray(grad), "central FD", fd)
+    assert np.all(np.abs(np.asarray(grad)) > 1e-8)
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-9)
