@@ -43,7 +43,7 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--arm", action="store_true", help="the Gen3 with whole-arm avoidance")
     p.add_argument("--family", default="static", choices=(*S.FAMILIES, "mixed"),
                    help="scenario family; 'mixed' tunes one gain set per family")
-    p.add_argument("--init", default="published", choices=("published", "seed"),
+    p.add_argument("--init", default="published", choices=("published", "seed", "hand"),
                    help="starting gains (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of both splits")
     args = p.parse_args(argv)
@@ -86,7 +86,9 @@ def main(argv=None) -> dict:
     dmp = jaxdmp.dmp_params(dim=3)
     config = ControlConfig(whole_arm=True)
     baselines = {"seed": jaxdmp.gains(gamma=jaxdmp.GAMMA_SEED),
-                 "published": jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP)}
+                 "published": jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP),
+                 # The best hand-set arm gains found by trial (experiments/README.md).
+                 "hand": jaxdmp.gains(gamma=500.0, beta=4.0, repulsion=3.0, margin=0.15)}
     t0 = time.perf_counter()
     res = T.tune(dmp, sampler, cfg["steps"], cfg["dt"], iterations=cfg["iterations"], arm=arm,
                  config=config, gains=baselines[args.init], params=cfg["params"],

@@ -87,16 +87,25 @@ class ControlConfig:
     Attributes:
         whole_arm: push every link away from its nearest obstacle in the null space of the
             end-effector task; False is the seed's end-effector-only avoidance.
-        damping: damped-least-squares lambda, metres (keeps singular Jacobians finite).
+        damping: damped-least-squares lambda of the end-effector task, metres (keeps
+            singular Jacobians finite).
+        null_damping: lambda of the null-space projector I - J+ J. Kept small so the
+            avoidance motion does not leak into the end effector (the projector stays bounded,
+            eigenvalues in (0, 1], for any lambda > 0).
         ee_radius: radius of the controlled point for its distances, metres.
         other_arms: the links of the other arms of a scene count as obstacles.
+        goal_filter: rate alpha_g (1/s) of a first-order goal filter g_f' = alpha_g (g - g_f)
+            (Ijspeert et al. 2013): the DMP follows g_f, so even a goal that jumps gives a
+            continuous acceleration. 0 (default) follows the goal itself.
         remat: recompute each step in the backward pass (memory O(steps) carries only).
     """
 
     whole_arm: bool = True
     damping: float = 0.05
+    null_damping: float = 0.005
     ee_radius: float = 0.0
     other_arms: bool = True
+    goal_filter: float = 0.0
     remat: bool = True
 
 
@@ -290,7 +299,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         q_avoid = jnp.sum(_dls(jc, u, config.damping), axis=-2)  # (..., A, dof)
         # Null space of the end-effector task: N q = q - J+ (J q).
         q_avoid = q_avoid - _dls(jac, jnp.einsum("...in,...n->...i", jac, q_avoid),
-                                 config.damping)
+                                 config.null_damping)
         qdot = qdot + q_avoid
 
     # Joint limits: velocity by uniform scaling (keeps the direction), positions by clamping.

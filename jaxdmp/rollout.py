@@ -85,7 +85,8 @@ class Trajectory(NamedTuple):
         field: (T, ..., [A,] 3) steering term applied at each step.
         clearance: (T, ..., [A]) smallest signed distance to any obstacle before each step
             (every link and the other arms for an arm; the point otherwise), m.
-        goal: (T, ..., [A,] 3) the goal during each step, m.
+        goal: (T, ..., [A,] 3) the goal the DMP followed during each step (after the goal
+            filter, if one is configured), m.
     """
 
     x: jax.Array
@@ -124,19 +125,26 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
                         jnp.zeros((*lead, 3), dtype), jnp.ones(lead, dtype))
         x0 = jnp.broadcast_to(x0, (*lead, 3))
 
-    def body(state, inp):
+    goal0 = sc.goal if goal_traj is None else goal_traj[0]
+    keep = jnp.exp(-config.goal_filter * dt) if config.goal_filter > 0 else 0.0
+
+    def body(carry, inp):
+        state, g_f = carry
         t = inp["t"]
         goal = sc.goal + t * sc.goal_velocity if inp["goal"] is None else inp["goal"]
+        # Exact step of the first-order goal filter (keep = 0: the goal itself).
+        goal = keep * g_f + (1.0 - keep) * goal
         world = _moved(obs, sc.obstacle_velocity, t) if inp["obs"] is None else inp["obs"]
         if arm is None:
             new, rec = point_step(dmp, g, state, goal, x0, world, dt, config)
         else:
             new, rec = arm_step(arm, dmp, g, state, goal, x0, world, sc.base, dt, config)
-        return new, (rec, jnp.broadcast_to(goal, rec.x.shape))
+        return (new, goal), (rec, jnp.broadcast_to(goal, rec.x.shape))
 
     if config.remat:
         body = jax.checkpoint(body)
-    _, (rec, goals) = jax.lax.scan(body, init, xs, length=steps)
+    _, (rec, goals) = jax.lax.scan(body, (init, jnp.broadcast_to(goal0, init.v.shape)), xs,
+                                   length=steps)
     return Trajectory(rec.x, rec.v, rec.q, rec.qdot, rec.field, rec.clearance, goals)
 
 

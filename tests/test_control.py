@@ -320,3 +320,27 @@ def test_bad_rollout_input(arm):
         gains(margin=0.0)
     with pytest.raises(ValueError, match="goal: values must be finite"):
         scenario(np.zeros(3), np.array([np.nan, 0, 0]), obs)
+
+
+def test_goal_filter_removes_the_acceleration_jump():
+    """A goal that jumps mid-motion: the unfiltered Hoffmann form jumps in acceleration by
+    K |dg| (1 - s) / tau (hand-derived); with the goal filter the acceleration is continuous."""
+    steps, k0 = 200, 100
+    goal_traj = np.tile([0.6, 0.0, 0.0], (steps, 1))
+    goal_traj[k0:] += [0.0, 0.2, 0.0]
+    empty = sphere_obstacles([[5.0, 5.0, 5.0]], [0.1], mask=np.zeros(1, bool))
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    sc = scenario(np.zeros(3), goal_traj[0], empty)
+    jumps = {}
+    for rate in (0.0, 20.0):
+        tr = rollout(dmp, gains(), sc, steps, DT, goal_traj=goal_traj,
+                     config=ControlConfig(goal_filter=rate))
+        acc = np.diff(np.asarray(tr.v), axis=0) / DT  # acc[k] = v' during step k + 1
+        jumps[rate] = np.linalg.norm(acc[k0 - 1] - acc[k0 - 2])
+    # Hand-derived: the step's goal change is dg unfiltered and dg (1 - exp(-alpha dt))
+    # filtered (which vanishes as dt -> 0: continuous in continuous time).
+    s = float(np.exp(-np.log(100.0) * k0 * DT))
+    jump = 156.25 * 0.2 * (1 - s)
+    assert abs(jumps[0.0] - jump) < 0.05 * jump
+    assert abs(jumps[20.0] - jump * (1 - np.exp(-20.0 * DT))) < 0.05 * jump * 20.0 * DT
+    assert jumps[20.0] < 0.1 * jumps[0.0]
