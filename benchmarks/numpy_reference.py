@@ -54,3 +54,38 @@ def nearest(a1, b1, r1, a2, b2, r2, mask=None):
         d = np.where(mask, d, np.inf)
     idx = np.argmin(d, axis=-1)
     return idx, np.take_along_axis(d, idx[..., None], axis=-1)[..., 0]
+
+
+def fk(chain, q):
+    """Forward kinematics of a jaxdmp Chain in NumPy: q (N, dof) -> world poses (N, F, 4, 4).
+
+    The way a NumPy user writes it: per frame, parent pose @ joint origin @ joint motion
+    (Rodrigues rotation about the axis, or a translation along it), batched over N.
+    """
+    q = np.asarray(q)
+    dtype = q.dtype
+    n = q.shape[0]
+    origins = np.asarray(chain.origins, dtype)
+    axes = np.asarray(chain.axes, dtype)
+    out = np.empty((n, chain.n_frames, 4, 4), dtype)
+    eye = np.eye(4, dtype=dtype)
+    for f in range(chain.n_frames):
+        p = chain.parents[f]
+        parent = np.broadcast_to(eye, (n, 4, 4)) if p < 0 else out[:, p]
+        local = np.broadcast_to(origins[f], (n, 4, 4))
+        kind, i = chain.joint_types[f], chain.q_index[f]
+        if kind in ("revolute", "continuous"):
+            k = axes[f]
+            c, s = np.cos(q[:, i]), np.sin(q[:, i])
+            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]], dtype)
+            motion = np.zeros((n, 4, 4), dtype)
+            motion[:, :3, :3] = (np.outer(k, k)[None] + c[:, None, None] * (np.eye(3) - np.outer(
+                k, k))[None] + s[:, None, None] * kx[None])
+            motion[:, 3, 3] = 1
+            local = local @ motion
+        elif kind == "prismatic":
+            motion = np.broadcast_to(eye, (n, 4, 4)).copy()
+            motion[:, :3, 3] = q[:, i, None] * axes[f]
+            local = local @ motion
+        out[:, f] = parent @ local
+    return out

@@ -50,6 +50,12 @@ def environment() -> dict:
         "jax_backend": jax.default_backend(),
         "jax_devices": [str(d) for d in jax.devices()],
         "x64": bool(jax.config.jax_enable_x64),
+        "float_precision": "float64" if jax.config.jax_enable_x64 else "float32",
+        "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "jax_cpu_async_dispatch": bool(jax.config.values.get("jax_cpu_enable_async_dispatch",
+                                                            True)),
+        "load_average": load_average(),
     }
     try:
         import torch
@@ -59,6 +65,54 @@ def environment() -> dict:
     except ImportError:
         pass
     return info
+
+
+def load_average() -> list[float]:
+    """1, 5 and 15 minute load averages (other processes share the CPUs: read figures with it)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return []
+
+
+def interleaved(calls: dict, repeats: int = 20, min_time: float = 0.2,
+                max_time: float = 30.0) -> dict:
+    """Times several calls alternately, call by call, so that load from other processes hits
+    them alike. One warm-up call each; then rounds until every call has `repeats` samples and
+    `min_time` s have passed (or `max_time` s, whichever first). Returns name -> wall times (s).
+    """
+    for call in calls.values():
+        call()
+    times = {name: [] for name in calls}
+    start = time.perf_counter()
+    while True:
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - t0)
+        n = min(len(t) for t in times.values())
+        elapsed = time.perf_counter() - start
+        if (n >= repeats and elapsed >= min_time) or elapsed >= max_time or n >= 20000:
+            break
+    return {name: np.asarray(t) for name, t in times.items()}
+
+
+def stats(times) -> dict:
+    """median and min (s) of an array of wall times."""
+    t = np.asarray(times)
+    return {"median_s": float(np.median(t)), "min_s": float(np.min(t)), "n": int(t.size)}
+
+
+def hlo_stats(compiled_text: str) -> dict:
+    """Counts in a compiled HLO module: fusions and dots at the top level (each is a thunk that
+    the CPU runtime launches), while loops, and a few transcendental ops anywhere."""
+    entry = compiled_text[compiled_text.find("ENTRY"):]
+    out = {"entry_fusions": entry.count(" fusion("), "entry_dots": entry.count(" dot("),
+           "while_loops": compiled_text.count(" while("),
+           "all_fusions": compiled_text.count(" fusion(")}
+    for op in ("atan2", "exponential", "sine", "cosine", "rsqrt", "sqrt", "divide"):
+        out[op] = compiled_text.count(f" {op}(")
+    return out
 
 
 def _cpu_name() -> str:

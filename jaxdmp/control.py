@@ -26,9 +26,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
-from jaxdmp.dmp import DMP, DMPState, _acceleration
-from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering
-from jaxdmp.geometry import NO_CONTACT, Capsule, _nearest, _separation
+from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
+from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering, _steering_components
+from jaxdmp.geometry import (
+    NO_CONTACT,
+    Capsule,
+    _nearest,
+    _point_capsule,
+    _point_capsule_components,
+)
 from jaxdmp.monitor import Obstacles
 
 __all__ = [
@@ -170,11 +176,8 @@ def _dls(jac, xdot, damping):
 def _closest_points(x, radius, caps: Capsule, mask):
     """Closest points of every obstacle to the point x (..., 3): (points (..., O, 3),
     distances (..., O) with NO_CONTACT where masked)."""
-    pt = Capsule(x[..., None, :], x[..., None, :], jnp.full(x.shape[:-1] + (1,), radius,
-                                                            x.dtype))
-    sep = _separation(pt, caps)
-    far = jnp.asarray(NO_CONTACT, x.dtype)
-    return sep.point_y, jnp.where(mask, sep.distance, far)
+    pts, dist = _point_capsule(x, radius, caps)
+    return pts, jnp.where(mask, dist, jnp.asarray(NO_CONTACT, x.dtype))
 
 
 def _obstacles_for_arms(obs: Obstacles, caps: Capsule, other_arms: bool):
@@ -238,16 +241,59 @@ def point_step(dmp: DMP, g: Gains, state: DMPState, goal, x0, obs: Obstacles, dt
     state: DMPState x, v (..., 3), s (...); goal, x0 (..., 3); obs: Obstacles (..., O).
     Returns (new DMPState, StepRecord).
     """
-    caps = jax.tree.map(lambda v: jnp.asarray(v, state.x.dtype), obs.capsules)
-    pts, dist = _closest_points(state.x, config.ee_radius, caps, obs.mask)
-    field = _steering(state.x, state.v, pts, g.gamma, g.beta, g.distance_decay, obs.mask)
-    tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
-    _, vdot, _ = _acceleration(dmp, state, goal, x0, 0.0)
-    v = _turn(state.v, field / tau, dt) + dt * vdot
-    x = state.x + dt * v / tau
-    s = state.s * jnp.exp(-dmp.alpha * dt / dmp.tau)
-    new = DMPState(x, v, s)
-    return new, StepRecord(x, v, None, None, field, jnp.min(dist, axis=-1))
+    split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
+    world = _components(obs, state.x.dtype)
+    x, v, s, rec = _point_step_components(dmp, g, (split(state.x), split(state.v), state.s),
+                                          split(goal), split(x0), world, dt, config)
+    stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
+    new = DMPState(stack(x), stack(v), s)
+    return new, StepRecord(new.x, new.v, None, None, stack(rec[0]), rec[1])
+
+
+def _components(obs: Obstacles, dtype):
+    """Obstacles as component arrays: (a 3-tuple, d = b - a 3-tuple, radius, mask), each
+    (..., O). The point rollout works on these (far faster on CPU than (..., 3) arrays)."""
+    c = jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.capsules)
+    a = tuple(c.a[..., i] for i in range(3))
+    d = tuple(c.b[..., i] - c.a[..., i] for i in range(3))
+    return a, d, c.radius, obs.mask
+
+
+def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
+                           config: ControlConfig):
+    """`point_step` on component arrays. state = (x 3-tuple, v 3-tuple, s); goal, x0
+    3-tuples; world from `_components`. Returns (x, v, s, (field 3-tuple, clearance))."""
+    x, v, s = state
+    a, d, r, mask = world
+    pts, dist = _point_capsule_components(x, config.ee_radius, a, d, r)
+    dist = jnp.where(mask, dist, jnp.asarray(NO_CONTACT, dist.dtype))
+    field = _steering_components(x, v, pts, g.gamma, g.beta, g.distance_decay, mask)
+    shape = jnp.broadcast_shapes(s.shape, jnp.shape(dmp.tau))
+    comp = lambda arr: tuple(jnp.broadcast_to(arr, (*shape, 3))[..., i] for i in range(3))  # noqa: E731
+    tau = jnp.broadcast_to(dmp.tau, shape)
+    K, D = comp(dmp.K), comp(dmp.D)
+    bracket = [K[i] * (goal[i] - x[i]) - D[i] * v[i] for i in range(3)]
+    if dmp.form == "hoffmann":
+        f = _forcing(dmp, s)
+        bracket = [bracket[i] + K[i] * (f[..., i] - (goal[i] - x0[i]) * s) for i in range(3)]
+    v_new = _turn_components(v, tuple(c / tau for c in field), dt)
+    v_new = tuple(v_new[i] + dt * bracket[i] / tau for i in range(3))
+    x_new = tuple(x[i] + dt * v_new[i] / tau for i in range(3))
+    s_new = s * jnp.exp(-dmp.alpha * dt / dmp.tau)
+    return x_new, v_new, s_new, (field, jnp.min(dist, axis=-1))
+
+
+def _turn_components(v, accel, dt):
+    """`_turn` on 3-tuples of component arrays."""
+    tiny = 1e-30 if jnp.result_type(v[0]) == jnp.float64 else 1e-18
+    vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    aa = accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2]
+    ok = (vv > tiny) & (aa > tiny)
+    speed = jnp.sqrt(jnp.where(ok, vv, 1.0))
+    amag = jnp.sqrt(jnp.where(ok, aa, 1.0))
+    angle = dt * amag / speed
+    c, sn = jnp.cos(angle), jnp.sin(angle) * speed / amag
+    return tuple(jnp.where(ok, v[i] * c + accel[i] * sn, v[i]) for i in range(3))
 
 
 def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles, base, dt,

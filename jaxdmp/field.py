@@ -51,6 +51,45 @@ BETA_PYDMP = 20.0 / math.pi
 GAMMA_SEED = 35.0
 
 
+# atan(a) / a on a in [0, 1] as a polynomial in a^2 (Chebyshev fit, |error| < 1.3e-7 rad in
+# float32): XLA's CPU atan2 is a scalar libm call (~27 ns here), this one vectorises (~1 ns).
+_ATAN_COEFFS = (9.999999842e-01, -3.333306681e-01, 1.999248393e-01, -1.420257249e-01,
+                1.063675988e-01, -7.495454838e-02, 4.258769214e-02, -1.600506946e-02,
+                2.834071246e-03)
+
+
+@jax.custom_jvp
+def _atan2_poly(y, x):
+    """atan2(y, x) for float32 by octant reduction and the polynomial above; (0, 0) -> 0."""
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    hi, lo = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
+    a = lo / jnp.where(hi > 0, hi, 1.0)
+    u = a * a
+    p = jnp.asarray(_ATAN_COEFFS[-1], x.dtype)
+    for c in _ATAN_COEFFS[-2::-1]:
+        p = p * u + jnp.asarray(c, x.dtype)
+    r = a * p
+    r = jnp.where(ay > ax, jnp.asarray(np.pi / 2, x.dtype) - r, r)
+    r = jnp.where(x < 0, jnp.asarray(np.pi, x.dtype) - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
+@_atan2_poly.defjvp
+def _atan2_poly_jvp(primals, tangents):
+    (y, x), (dy, dx) = primals, tangents
+    rr = x * x + y * y
+    ok = rr > 0
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, rr, 1.0), 0.0)
+    return _atan2_poly(y, x), (x * dy - y * dx) * inv
+
+
+def _atan2(y, x):
+    """atan2; the vectorising polynomial for float32, XLA's (exact) function otherwise."""
+    if x.dtype == jnp.float32:
+        return _atan2_poly(y, x)
+    return jnp.arctan2(y, x)
+
+
 def _tiny(dtype) -> float:
     """Length (metres, or dimensionless for unit vectors) below which a vector counts as zero.
 
@@ -70,12 +109,25 @@ def _steering(x, v, obstacle_points, gamma, beta, decay, mask):
     """Kernel. x, v (..., n); obstacle_points (..., O, n); gamma, beta, decay (...);
     decay may be None (no distance weight); mask (..., O) bool or None. Returns (..., n)."""
     n = x.shape[-1]
-    tiny = _tiny(x.dtype)
+    p = _steering_components(tuple(x[..., i] for i in range(n)),
+                             tuple(v[..., i] for i in range(n)),
+                             tuple(obstacle_points[..., i] for i in range(n)),
+                             gamma, beta, decay, mask)
+    return jnp.stack(p, axis=-1)
+
+
+def _steering_components(x, v, pts, gamma, beta, decay, mask):
+    """The kernel on component arrays (XLA on CPU vectorises these far better than (..., 3)
+    arrays): x, v tuples of n arrays (...); pts a tuple of n arrays (..., O); gamma, beta,
+    decay (...) or scalars (decay may be None); mask (..., O) or None. Returns a tuple of n
+    arrays (...)."""
+    n = len(x)
+    tiny = _tiny(jnp.result_type(x[0]))
     tiny_sq = tiny * tiny
     # Component arrays: xs[i] (..., 1) against obstacle components (..., O).
-    xs = tuple(x[..., i, None] for i in range(n))
-    vs = tuple(v[..., i, None] for i in range(n))
-    a = tuple(obstacle_points[..., i] - xs[i] for i in range(n))
+    xs = tuple(c[..., None] for c in x)
+    vs = tuple(c[..., None] for c in v)
+    a = tuple(pts[i] - xs[i] for i in range(n))
 
     vv = _dot(vs, vs)
     has_v = vv > tiny_sq
@@ -95,22 +147,23 @@ def _steering(x, v, obstacle_points, gamma, beta, decay, mask):
     has_r = rr > tiny_sq
     sin_phi = jnp.where(has_r, jnp.sqrt(jnp.where(has_r, rr, 1.0)), 0.0)
     valid = has_a & has_v
-    phi = jnp.arctan2(jnp.where(valid, sin_phi, 1.0), jnp.where(valid, cos_phi, 0.0))
+    phi = _atan2(jnp.where(valid, sin_phi, 1.0), jnp.where(valid, cos_phi, 0.0))
     # phi / sin(phi): direct where sin(phi) is resolvable; its limit 1 / cos(phi) ahead
     # (a smooth function there, so the gradient stays exact); 0 behind or at x (undefined).
     ahead = valid & ~has_r & (cos_phi > 0.0)
     ratio = jnp.where(
         has_r & valid, phi / jnp.where(has_r, sin_phi, 1.0),
         jnp.where(ahead, 1.0 / jnp.where(ahead, cos_phi, 1.0), 0.0))
-    weight = ratio * jnp.exp(-beta[..., None] * phi)
-    if decay is not None:  # None: a concrete 0, where exp(-0 d) == 1 would cost an exp
-        weight = weight * jnp.exp(-decay[..., None] * dist)
+    exponent = jnp.expand_dims(beta, -1) * phi
+    if decay is not None:  # None: a concrete 0; else one exp serves both weights
+        exponent = exponent + jnp.expand_dims(decay, -1) * dist
+    weight = ratio * jnp.exp(-exponent)
     keep = valid & (has_r | ahead)
     if mask is not None:
         keep = keep & mask
     weight = jnp.where(keep, weight, 0.0)
     scale = -gamma * speed[..., 0]
-    return jnp.stack([scale * jnp.sum(perp[i] * weight, axis=-1) for i in range(n)], axis=-1)
+    return tuple(scale * jnp.sum(perp[i] * weight, axis=-1) for i in range(n))
 
 
 _steering_jit = jax.jit(_steering)

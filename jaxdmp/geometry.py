@@ -299,11 +299,26 @@ def _magnitude(p1, d1, p2, d2):
 
 
 def _separation(x: Capsule, y: Capsule) -> Separation:
-    dtype = x.dtype
+    return _stacked(_separation_components(
+        _split(x.a), _split(x.b), x.radius, _split(y.a), _split(y.b), y.radius))
+
+
+def _stacked(sep) -> Separation:
+    """(distance, px, py, n) with 3-tuples of components -> Separation of (..., 3) arrays."""
+    d, px, py, n = sep
+    stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
+    return Separation(d, stack(px), stack(py), stack(n))
+
+
+def _separation_components(p1, q1, r1, p2, q2, r2):
+    """The separation kernel on component arrays: endpoints as 3-tuples of (...), radii (...).
+    Returns (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple).
+
+    Internal callers that keep working on components (the controller) use this directly:
+    XLA on CPU runs (..., 3)-shaped outputs several times slower than component arrays."""
+    dtype = jnp.result_type(p1[0])
     tiny = _tiny_length(dtype)
     tiny_sq = tiny * tiny
-    p1, q1 = _split(x.a), _split(x.b)
-    p2, q2 = _split(y.a), _split(y.b)
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
     s, t, diff, amp_sq = _segment_params(p1, d1, p2, d2, tiny_sq)
@@ -320,11 +335,11 @@ def _separation(x: Capsule, y: Capsule) -> Separation:
     gap0 = tuple(p2[i] + t0 * d2[i] - p1[i] - s0 * d1[i] for i in range(3))
     norm0 = jnp.sqrt(sg(_dot(diff, diff)))
     axis_distance = norm0 + _dot(gap0, n0) - sg(_dot(gap0, n0))
-    distance = axis_distance - x.radius - y.radius
+    distance = axis_distance - r1 - r2
 
-    px = jnp.stack([p1[i] + s * d1[i] + x.radius * normal[i] for i in range(3)], axis=-1)
-    py = jnp.stack([p2[i] + t * d2[i] - y.radius * normal[i] for i in range(3)], axis=-1)
-    return Separation(distance, px, py, jnp.stack(normal, axis=-1))
+    px = tuple(p1[i] + s * d1[i] + r1 * normal[i] for i in range(3))
+    py = tuple(p2[i] + t * d2[i] - r2 * normal[i] for i in range(3))
+    return distance, px, py, normal
 
 
 def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
@@ -357,6 +372,37 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     return jnp.sqrt(_dot(gap, gap)) - x.radius - y.radius
 
 
+def _point_capsule(x, radius, caps: Capsule):
+    """A point (sphere of `radius`) against every capsule: the fast special case of
+    `_separation` (one clamped projection onto each axis, ~20 flops a pair).
+
+    x (..., 3), radius scalar, caps (..., O). Returns (points (..., O, 3) on the capsule
+    surfaces closest to x, signed distances (..., O)). A point exactly on an axis has no
+    direction: its closest point is returned as the axis point itself (distance -r - radius).
+    """
+    pts, dist = _point_capsule_components(
+        _split(x), radius, _split(caps.a),
+        tuple(caps.b[..., i] - caps.a[..., i] for i in range(3)), caps.radius)
+    return jnp.stack(pts, axis=-1), dist
+
+
+def _point_capsule_components(x, radius, a, d, r):
+    """`_point_capsule` on component arrays: x a 3-tuple of (...); a, d 3-tuples (..., O) of
+    the capsules' first endpoints and axes b - a; r (..., O). Returns (3-tuple of points
+    (..., O), distances (..., O))."""
+    tiny_sq = _tiny_length(jnp.result_type(x[0])) ** 2
+    w = tuple(x[i][..., None] - a[i] for i in range(3))
+    dd = _dot(d, d)
+    deg = dd <= tiny_sq  # a sphere: t = 0
+    t = jnp.where(deg, 0.0, jnp.clip(_dot(w, d) / jnp.where(deg, 1.0, dd), 0.0, 1.0))
+    gap = tuple(w[i] - t * d[i] for i in range(3))  # axis point -> x
+    gg = _dot(gap, gap)
+    ok = gg > tiny_sq
+    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, gg, 1.0)), 0.0)
+    pts = tuple(a[i] + t * d[i] + r * gap[i] * inv for i in range(3))
+    return pts, gg * inv - r - radius
+
+
 def _argmin_last(d):
     """(argmin, min) over the last axis by a pairwise tournament of elementwise selects.
 
@@ -386,6 +432,13 @@ def _expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
 
 
 def _nearest(x: Capsule, y: Capsule, mask) -> Nearest:
+    index, valid, sep = _nearest_components(x, y, mask)
+    return Nearest(index, _stacked(sep), valid)
+
+
+def _nearest_components(x: Capsule, y: Capsule, mask):
+    """`_nearest` with the winners' separations left as component arrays: (index, valid,
+    (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple))."""
     xe, ye = _expand_pairs(x, y)
     d_all = jax.lax.stop_gradient(_pair_distance(xe, ye))  # (..., N, M)
     if mask is not None:
@@ -398,11 +451,15 @@ def _nearest(x: Capsule, y: Capsule, mask) -> Nearest:
     packed = jnp.concatenate([y.a, y.b, y.radius[..., None]], axis=-1)  # (..., M, 7)
     packed = jnp.broadcast_to(packed, (*lead, *packed.shape[-2:]))
     win = jnp.take_along_axis(packed, index[..., None], axis=-2)  # (..., N, 7)
-    y_near = Capsule(win[..., 0:3], win[..., 3:6], win[..., 6])
-    sep = _separation(x, y_near)
-    far = jnp.asarray(NO_CONTACT, sep.distance.dtype)
-    sep = sep._replace(distance=jnp.where(valid, sep.distance, far))
-    return Nearest(index, sep, valid)
+    n_x = x.radius.shape[-1]
+    xa = jnp.broadcast_to(x.a, (*lead, n_x, 3))
+    xb = jnp.broadcast_to(x.b, (*lead, n_x, 3))
+    xr = jnp.broadcast_to(x.radius, (*lead, n_x))
+    d, px, py, n = _separation_components(
+        _split(xa), _split(xb), xr, tuple(win[..., i] for i in range(3)),
+        tuple(win[..., 3 + i] for i in range(3)), win[..., 6])
+    d = jnp.where(valid, d, jnp.asarray(NO_CONTACT, d.dtype))
+    return index, valid, (d, px, py, n)
 
 
 _separation_jit = jax.jit(lambda x, y: _separation(*_prepare(x, y)))

@@ -10,6 +10,7 @@ loops that only wraps them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -183,6 +184,39 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
 _monitor_jit = jax.jit(_monitor, static_argnames=("config",))
 
 
+class Distances(NamedTuple):
+    """The real-time subset of a MonitorResult (7 arrays; every returned array costs ~1.5 us
+    per call on CPU, the full MonitorResult has 18).
+
+    Attributes:
+        obstacle_distance, obstacle_point_link, obstacle_point_obstacle: (..., A, Lm) and
+            (..., A, Lm, 3): per monitored link its nearest obstacle's signed distance and the
+            witness points on the link and on the obstacle, metres.
+        self_distance, self_point_i, self_point_j: (..., A, P) and (..., A, P, 3) for the
+            self-collision pairs (empty, P = 0, when self-collision is off).
+        clearance: (..., A), metres.
+    """
+
+    obstacle_distance: jax.Array
+    obstacle_point_link: jax.Array
+    obstacle_point_obstacle: jax.Array
+    self_distance: jax.Array
+    self_point_i: jax.Array
+    self_point_j: jax.Array
+    clearance: jax.Array
+
+
+def _distances(arm, q, obs: Obstacles, base, config: MonitorConfig) -> Distances:
+    res = _monitor(arm, q, obs, base, dataclasses.replace(config, all_pairs=False))
+    o, s = res.obstacle.separation, res.self_collision
+    if s is None:
+        empty = jnp.zeros((*o.distance.shape[:-1], 0), o.distance.dtype)
+        s = Separation(empty, empty[..., None].repeat(3, -1), empty[..., None].repeat(3, -1),
+                       empty[..., None].repeat(3, -1))
+    return Distances(o.distance, o.point_x, o.point_y, s.distance, s.point_x, s.point_y,
+                     res.clearance)
+
+
 def _check_arm_inputs(arm, q, base):
     q = _checks.as_array("q", q)
     _checks.check_last_axis("q", q, arm.dof)
@@ -254,6 +288,10 @@ class Monitor:
                       else np.asarray(bases, self.dtype).reshape(n_arms, 4, 4))
         self._alloc(capacity)
         self._result = None
+        # The front's kernels close over the arm: its arrays become compile-time constants
+        # (XLA folds the chain terms) and a call passes 6 arrays instead of 17.
+        self._query_fn = jax.jit(functools.partial(_monitor, arm, config=config))
+        self._distances_fn = jax.jit(functools.partial(_distances, arm, config=config))
 
     # ------------------------------------------------------------ obstacles
     def _alloc(self, capacity):
@@ -334,16 +372,20 @@ class Monitor:
     # ------------------------------------------------------------ queries
     def query(self) -> MonitorResult:
         """Runs the monitor on the current state (one jitted call)."""
-        self._result = _monitor_jit(self.arm, self._q, self.obstacles, self._base, self.config)
+        self._result = self._query_fn(self._q, self.obstacles, self._base)
         return self._result
+
+    def distances(self) -> Distances:
+        """The real-time query (one jitted call, 7 arrays): nearest-obstacle and self-pair
+        distances with witness points, and the clearance. See `Distances`."""
+        return self._distances_fn(self._q, self.obstacles, self._base)
 
     def distance_to_objects(self) -> np.ndarray:
         """(A, Lm) signed distance of each monitored link to its nearest obstacle, metres."""
-        return np.asarray(self.query().obstacle.separation.distance)
+        return np.asarray(self.distances().obstacle_distance)
 
     def distance_between_arm_links(self) -> np.ndarray:
         """(A, P) signed distances of the self-collision pairs, metres."""
-        res = self.query()
-        if res.self_collision is None:
+        if not (self.config.self_collision and self.arm.self_pairs):
             raise ValueError("self-collision is off in this monitor's config")
-        return np.asarray(res.self_collision.distance)
+        return np.asarray(self.distances().self_distance)

@@ -18,8 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
-from jaxdmp.control import ArmState, ControlConfig, Gains, arm_step, point_step
-from jaxdmp.dmp import DMP, DMPState
+from jaxdmp.control import (
+    ArmState,
+    ControlConfig,
+    Gains,
+    _components,
+    _point_step_components,
+    arm_step,
+)
+from jaxdmp.dmp import DMP
 from jaxdmp.geometry import Capsule, as_capsule
 from jaxdmp.monitor import Obstacles, _check_arm_inputs
 
@@ -37,7 +44,9 @@ class Scenario:
         goal: (..., A, 3) (arms) or (..., 3) (point) goal at t = 0, m.
         goal_velocity: same shape as goal, m/s: the goal moves as g(t) = goal + t * velocity.
         obstacles: Obstacles (..., O).
-        obstacle_velocity: (..., O, 3), m/s: every obstacle translates at this velocity.
+        obstacle_velocity: (..., O, 3), m/s: every obstacle translates at this velocity; None
+            for a static world (the fast path: obstacle terms are computed once, not per
+            step).
         base: (..., A, 4, 4) base poses of the arms, or None for each arm's own.
     """
 
@@ -45,13 +54,14 @@ class Scenario:
     goal: jax.Array
     goal_velocity: jax.Array
     obstacles: Obstacles
-    obstacle_velocity: jax.Array
+    obstacle_velocity: jax.Array | None
     base: jax.Array | None = None
 
 
 def scenario(start, goal, obstacles: Obstacles, goal_velocity=None, obstacle_velocity=None,
              base=None) -> Scenario:
-    """A validated Scenario; velocities default to zero (a static world)."""
+    """A validated Scenario; the goal velocity defaults to zero, the obstacle velocity to None
+    (a static world)."""
     if not isinstance(obstacles, Obstacles):
         raise TypeError("obstacles: expected jaxdmp.Obstacles (see jaxdmp.obstacles)")
     as_capsule(obstacles.capsules, "obstacles")
@@ -64,12 +74,13 @@ def scenario(start, goal, obstacles: Obstacles, goal_velocity=None, obstacle_vel
     if np.shape(gv) != np.shape(goal):
         raise ValueError(f"goal_velocity: expected shape {np.shape(goal)}, got {np.shape(gv)}")
     n_obs = obstacles.mask.shape[-1]
-    ov = (jnp.zeros(obstacles.mask.shape + (3,), dtype) if obstacle_velocity is None else
-          _checks.check_finite("obstacle_velocity",
-                               _checks.as_float_array("obstacle_velocity", obstacle_velocity,
-                                                      dtype)))
-    if np.ndim(ov) < 2 or np.shape(ov)[-2:] != (n_obs, 3):
-        raise ValueError(f"obstacle_velocity: expected (..., {n_obs}, 3), got {np.shape(ov)}")
+    ov = None  # a static world: the rollout keeps the obstacles out of the time loop
+    if obstacle_velocity is not None:
+        ov = _checks.check_finite("obstacle_velocity", _checks.as_float_array(
+            "obstacle_velocity", obstacle_velocity, dtype))
+        if np.ndim(ov) < 2 or np.shape(ov)[-2:] != (n_obs, 3):
+            raise ValueError(f"obstacle_velocity: expected (..., {n_obs}, 3), got "
+                             f"{np.shape(ov)}")
     if base is not None:
         base = _checks.check_finite("base", _checks.as_float_array("base", base, dtype))
     return Scenario(start, goal, gv, obstacles, ov, base)
@@ -111,22 +122,17 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
                     sc.obstacles.mask)
     times = jnp.arange(steps, dtype=dtype) * dt
     xs = {"t": times, "goal": goal_traj, "obs": obstacle_traj}
-
-    if arm is None:
-        x0 = sc.start
-        lead = jnp.broadcast_shapes(x0.shape[:-1], sc.goal.shape[:-1], jnp.shape(dmp.tau))
-        init = DMPState(jnp.broadcast_to(x0, (*lead, 3)), jnp.zeros((*lead, 3), dtype),
-                        jnp.ones(lead, dtype))
-    else:
-        kin0 = arm.kinematics(sc.start, sc.base)
-        x0 = kin0.ee_pose[..., :3, 3]
-        lead = jnp.broadcast_shapes(x0.shape[:-1], sc.goal.shape[:-1], jnp.shape(dmp.tau))
-        init = ArmState(jnp.broadcast_to(sc.start, (*lead, sc.start.shape[-1])),
-                        jnp.zeros((*lead, 3), dtype), jnp.ones(lead, dtype))
-        x0 = jnp.broadcast_to(x0, (*lead, 3))
-
-    goal0 = sc.goal if goal_traj is None else goal_traj[0]
     keep = jnp.exp(-config.goal_filter * dt) if config.goal_filter > 0 else 0.0
+    if arm is None:
+        return _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep)
+
+    kin0 = arm.kinematics(sc.start, sc.base)
+    x0 = kin0.ee_pose[..., :3, 3]
+    lead = jnp.broadcast_shapes(x0.shape[:-1], sc.goal.shape[:-1], jnp.shape(dmp.tau))
+    init = ArmState(jnp.broadcast_to(sc.start, (*lead, sc.start.shape[-1])),
+                    jnp.zeros((*lead, 3), dtype), jnp.ones(lead, dtype))
+    x0 = jnp.broadcast_to(x0, (*lead, 3))
+    goal0 = sc.goal if goal_traj is None else goal_traj[0]
 
     def body(carry, inp):
         state, g_f = carry
@@ -134,18 +140,68 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
         goal = sc.goal + t * sc.goal_velocity if inp["goal"] is None else inp["goal"]
         # Exact step of the first-order goal filter (keep = 0: the goal itself).
         goal = keep * g_f + (1.0 - keep) * goal
-        world = _moved(obs, sc.obstacle_velocity, t) if inp["obs"] is None else inp["obs"]
-        if arm is None:
-            new, rec = point_step(dmp, g, state, goal, x0, world, dt, config)
+        if inp["obs"] is not None:
+            world = inp["obs"]
+        elif sc.obstacle_velocity is None:
+            world = obs  # loop-invariant: XLA hoists everything that depends only on it
         else:
-            new, rec = arm_step(arm, dmp, g, state, goal, x0, world, sc.base, dt, config)
+            world = _moved(obs, sc.obstacle_velocity, t)
+        new, rec = arm_step(arm, dmp, g, state, goal, x0, world, sc.base, dt, config)
         return (new, goal), (rec, jnp.broadcast_to(goal, rec.x.shape))
 
     if config.remat:
-        body = jax.checkpoint(body)
+        # prevent_cse=False: safe inside scan (JAX docs), and it keeps the forward pass free
+        # of the optimisation barriers that made it 1.5x slower.
+        body = jax.checkpoint(body, prevent_cse=False)
     _, (rec, goals) = jax.lax.scan(body, (init, jnp.broadcast_to(goal0, init.v.shape)), xs,
                                    length=steps)
     return Trajectory(rec.x, rec.v, rec.q, rec.qdot, rec.field, rec.clearance, goals)
+
+
+def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
+    """The free-point rollout, carried as component arrays (x, y, z apart): XLA on CPU runs
+    (..., 3)-shaped element-wise work several times slower; outputs are stacked once."""
+    dtype = sc.goal.dtype
+    lead = jnp.broadcast_shapes(sc.start.shape[:-1], sc.goal.shape[:-1], jnp.shape(dmp.tau))
+    split = lambda v: tuple(jnp.broadcast_to(v, (*lead, 3))[..., i] for i in range(3))  # noqa: E731
+    x0 = split(sc.start)
+    zeros = tuple(jnp.zeros(lead, dtype) for _ in range(3))
+    init = (x0, zeros, jnp.ones(lead, dtype))
+    goal0 = split(sc.goal if xs["goal"] is None else xs["goal"][0])
+    world0 = _components(obs, dtype)  # static: computed once, outside the loop
+    vel = None if sc.obstacle_velocity is None else split_last(sc.obstacle_velocity)
+    gvel = split(sc.goal_velocity)
+    goal_c = split(sc.goal)
+
+    def body(carry, inp):
+        state, g_f = carry
+        t = inp["t"]
+        goal = (tuple(goal_c[i] + t * gvel[i] for i in range(3)) if inp["goal"] is None
+                else split(inp["goal"]))
+        goal = tuple(keep * g_f[i] + (1.0 - keep) * goal[i] for i in range(3))
+        if inp["obs"] is not None:
+            world = _components(inp["obs"], dtype)
+        elif vel is None:
+            world = world0
+        else:
+            a, d, r, mask = world0
+            world = (tuple(a[i] + t * vel[i] for i in range(3)), d, r, mask)
+        x, v, s, (field, clear) = _point_step_components(dmp, g, state, goal, x0, world, dt,
+                                                        config)
+        return ((x, v, s), goal), (x, v, field, clear, goal)
+
+    if config.remat:
+        # prevent_cse=False: safe inside scan (JAX docs), and it keeps the forward pass free
+        # of the optimisation barriers that made it 1.5x slower.
+        body = jax.checkpoint(body, prevent_cse=False)
+    _, (x, v, field, clear, goals) = jax.lax.scan(body, (init, goal0), xs, length=steps)
+    stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
+    return Trajectory(stack(x), stack(v), None, None, stack(field), clear, stack(goals))
+
+
+def split_last(v):
+    """(..., 3) -> 3-tuple of (...) component arrays."""
+    return tuple(v[..., i] for i in range(3))
 
 
 _rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config"))

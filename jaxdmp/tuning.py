@@ -108,7 +108,10 @@ def _ee_clearance(tr: Trajectory, sc: Scenario, dt, n_batch_dims):
     dtype = tr.x.dtype
     t = (jnp.arange(tr.x.shape[0], dtype=dtype) + 1.0) * dt
     c = sc.obstacles.capsules
-    shift = t.reshape((-1,) + (1,) * (sc.obstacle_velocity.ndim)) * sc.obstacle_velocity
+    vel = sc.obstacle_velocity
+    if vel is None:  # a static world
+        vel = jnp.zeros(sc.obstacles.mask.shape + (3,), dtype)
+    shift = t.reshape((-1,) + (1,) * vel.ndim) * vel
     caps = Capsule(c.a + shift, c.b + shift, jnp.broadcast_to(c.radius, shift.shape[:-1]))
     x = tr.x  # (T, ..., [A,] 3)
     arms = tr.x.ndim - 2 - n_batch_dims  # 1 with arms

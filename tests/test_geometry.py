@@ -353,6 +353,7 @@ def test_witness_point_gradients_match_finite_differences():
     a2, b2, r2 = random_capsules(32)
     c3, _, r3 = random_capsules(32)
 
+    @jax.jit
     def witness(c1, a2, c3):
         point_capsule = jaxdmp.separation(Capsule(c1, c1, r1), Capsule(a2, b2, r2))
         point_point = jaxdmp.separation(Capsule(c1, c1, r1), Capsule(c3, c3, r3))
@@ -387,9 +388,9 @@ def test_gradients_finite_at_corners(name, dtype):
         sep = jaxdmp.separation(Capsule(*p[:3]), Capsule(*p[3:]))
         return sep.distance + jnp.sum(sep.point_x + sep.point_y + sep.normal)
 
-    vals = outputs(*args)
-    grads_rev = jax.grad(outputs, argnums=tuple(range(6)))(*args)
-    grads_fwd = jax.jacfwd(outputs, argnums=tuple(range(6)))(*args)
+    vals = jax.jit(outputs)(*args)
+    grads_rev = jax.jit(jax.grad(outputs, argnums=tuple(range(6))))(*args)
+    grads_fwd = jax.jit(jax.jacfwd(outputs, argnums=tuple(range(6))))(*args)
     for g in (vals, *grads_rev, *grads_fwd):
         assert np.all(np.isfinite(np.asarray(g)))
     d = float(jaxdmp.separation(Capsule(*args[:3]), Capsule(*args[3:])).distance)

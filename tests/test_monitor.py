@@ -172,12 +172,13 @@ def test_jit_grad_through_monitor(arm):
     caps, mask = random_obstacles((), 6, frac=1.0)
     q = jnp.asarray(random_q(arm, (1,)))
 
+    @jax.jit
     def f(q, c):
         obs = Obstacles(jaxdmp.Capsule(c, c, caps.radius), jnp.asarray(mask))
         return jnp.sum(_monitor(arm, q, obs, None, MonitorConfig()).obstacle
                        .separation.distance)
 
-    gq, gc = jax.grad(f, argnums=(0, 1))(q, jnp.asarray(caps.a))
+    gq, gc = jax.jit(jax.grad(f, argnums=(0, 1)))(q, jnp.asarray(caps.a))
     assert np.all(np.isfinite(gq)) and np.all(np.isfinite(gc))
     eps = 1e-6
     for j in range(arm.dof):

@@ -1,0 +1,161 @@
+"""One entry point for the benchmark suite.
+
+    python -m benchmarks [--quick] [--out DIR] [--only NAME ...]
+
+Runs geometry, fk, table1, rollouts and scaling (or the ones named with --only), in this
+order, in this process (table1 starts a few subprocesses of its own for process settings),
+and writes into DIR (default benchmarks/results/):
+    results.json  every figure, with the environment header (CPU, versions, float precision,
+                  threads, load average) per benchmark and for the run;
+    results.md    the markdown tables;
+    *.png         the scaling plots.
+`--quick` shrinks every size (a smoke run of a couple of minutes). A benchmark that fails is
+recorded with its error and the others still run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import traceback
+
+NAMES = ("geometry", "fk", "table1", "rollouts", "scaling")
+
+
+def _geometry(quick, out):
+    from benchmarks import geometry, timing
+
+    res = geometry.main(quick=quick)
+    md = ["### Capsule distances: links (B, 7) x obstacles (B, 64), B = 1024", "",
+          timing.table(res["rows"], ["impl", "ms", "ns_per_pair", "compile_s"]), "",
+          f"speed-up vs NumPy: {res['speedup_vs_numpy']:.1f}x; max |d_jax - d_numpy| = "
+          f"{res['max_abs_diff_vs_numpy_m']:.2e} m; single pair "
+          f"{res['single_pair_us_jitted']:.1f} us jitted, "
+          f"{res['single_pair_us_public_api']:.1f} us public API"]
+    return res, "\n".join(md)
+
+
+def _fk(quick, out):
+    from benchmarks import fk, timing
+
+    res = fk.main(repeats=3 if quick else 15)
+    cols = ["N", "jaxdmp median ms", "jaxdmp min ms", "pk median ms", "pk min ms",
+            "speed-up (median)", "speed-up (min)", "jaxdmp compile s", "max |diff| vs pk"]
+    s = res["single"]
+    md = ["### Gen3 FK (9 frames), jaxdmp against pytorch-kinematics", "",
+          timing.table(res["rows"], cols), "",
+          f"one configuration: jitted {s['jitted call median us']:.1f} us, public "
+          f"{s['public call median us']:.1f} us (medians)"]
+    return res, "\n".join(md)
+
+
+def _table1(quick, out):
+    from benchmarks import table1
+
+    res = table1.main(quick=quick)
+    return res, table1.markdown(res)
+
+
+def _rollouts(quick, out):
+    from benchmarks import rollouts
+
+    res = rollouts.main(quick=quick)
+    return res, rollouts.markdown(res)
+
+
+def _scaling(quick, out):
+    from benchmarks import scaling
+
+    res = scaling.main(quick=quick, out_dir=out)
+    return res, scaling.markdown(res)
+
+
+RUNNERS = {"geometry": _geometry, "fk": _fk, "table1": _table1, "rollouts": _rollouts,
+           "scaling": _scaling}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
+    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"),
+                        help="output folder (default: benchmarks/results/)")
+    parser.add_argument("--only", nargs="+", choices=NAMES, metavar="NAME",
+                        help=f"run only these ({', '.join(NAMES)})")
+    args = parser.parse_args(argv)
+    names = [n for n in NAMES if not args.only or n in args.only]
+    os.makedirs(args.out, exist_ok=True)
+
+    from benchmarks import timing
+
+    env = timing.environment()
+    results = {"env": env, "quick": args.quick, "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+               "benchmarks": {}}
+    path = os.path.join(args.out, "results.json")
+    if args.only and os.path.exists(path):
+        # --only refreshes the named benchmarks and keeps the others of an earlier run.
+        with open(path) as f:
+            old = json.load(f)
+        if old.get("quick") == args.quick:
+            results["benchmarks"] = old.get("benchmarks", {})
+    failed = []
+    for name in names:
+        print(f"\n===== {name} =====", flush=True)
+        t0 = time.perf_counter()
+        try:
+            res, text = RUNNERS[name](args.quick, args.out)
+            res["wall_s"] = time.perf_counter() - t0
+            res["markdown"] = (f"## {name} ({res['wall_s']:.0f} s, load average after "
+                               f"{timing.load_average()})\n\n{text}\n")
+            results["benchmarks"][name] = res
+        except Exception as err:  # keep the others running; record what failed
+            failed.append(name)
+            results["benchmarks"][name] = {"error": repr(err),
+                                           "traceback": traceback.format_exc(),
+                                           "markdown": f"## {name}\n\nFAILED: `{err!r}`\n"}
+            traceback.print_exc()
+        # Write after every benchmark, so a long run leaves partial results behind.
+        _write(results, args.out)
+    results["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    _write(results, args.out)
+    print(f"\nwrote {args.out}/results.json, results.md"
+          + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+def _write(results, out):
+    env = results["env"]
+    md = ["# jaxdmp benchmarks" + (" (quick sizes)" if results["quick"] else ""), "",
+          f"{env['processor']}, {env['cpu_count']} CPUs (affinity {env['cpu_affinity']}), "
+          f"jax {env['jax']} ({env['jax_backend']}), numpy {env['numpy']}, torch "
+          f"{env.get('torch', '-')} ({env.get('torch_threads', '-')} threads), "
+          f"{env['float_precision']}, XLA_FLAGS='{env['xla_flags']}'; load average at start "
+          f"{env['load_average']} (the CPUs are shared: absolute times are noisy, ratios "
+          "measured in the same run are the figures to read). Each section has its own "
+          "environment header in results.json.", ""]
+    md += [results["benchmarks"][n]["markdown"] for n in NAMES
+           if n in results["benchmarks"] and "markdown" in results["benchmarks"][n]]
+    with open(os.path.join(out, "results.json"), "w") as f:
+        json.dump(results, f, indent=1, default=_jsonable)
+    with open(os.path.join(out, "results.md"), "w") as f:
+        f.write("\n".join(md) + "\n")
+
+
+def _jsonable(x):
+    try:
+        import numpy as np
+
+        if isinstance(x, np.generic):
+            return x.item()
+        if isinstance(x, np.ndarray):
+            return x.tolist()
+    except ImportError:
+        pass
+    return str(x)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
