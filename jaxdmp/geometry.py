@@ -196,11 +196,12 @@ def _split(x):
     return x[..., 0], x[..., 1], x[..., 2]
 
 
-def _segment_params(p1, d1, p2, d2, tiny_sq):
-    """Closest parameters (s, t) in [0, 1] of P(s) = p1 + s d1 and Q(t) = p2 + t d2.
+def _normal_equations(p1, d1, p2, d2, tiny_sq):
+    """The scalars of the segment/segment problem and the clamped refit s -> (s, t).
 
-    All arguments are 3-tuples of broadcastable component arrays. Returns (s, t, diff) with
-    diff = Q(t) - P(s) as a 3-tuple.
+    Returns (r, aa, ee, bb, cc, ff, fit) with r = p1 - p2, aa = d1.d1, ee = d2.d2,
+    bb = d1.d2, cc = d1.r, ff = d2.r, and fit(s): t optimal for s; where t leaves [0, 1] it is
+    clamped and s re-solved for the clamped t.
     """
     r = tuple(p1[i] - p2[i] for i in range(3))
     aa, ee, bb = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
@@ -210,13 +211,24 @@ def _segment_params(p1, d1, p2, d2, tiny_sq):
     inv_e = jnp.where(deg2, 0.0, 1.0 / jnp.where(deg2, 1.0, ee))
 
     def fit(s):
-        # t optimal for s; where it leaves [0, 1] clamp it and re-solve s for the clamped t.
         # A point-like second segment pins t = 0: s must then be the projection, not the
         # guess (the trap of general-case code with e = 0).
         t = jnp.where(deg2, 0.0, (bb * s + ff) * inv_e)
         s = jnp.where((t < 0.0) | deg2, jnp.clip(-cc * inv_a, 0.0, 1.0),
                       jnp.where(t > 1.0, jnp.clip((bb - cc) * inv_a, 0.0, 1.0), s))
         return jnp.where(deg1, 0.0, s), jnp.clip(t, 0.0, 1.0)
+
+    return r, aa, ee, bb, cc, ff, fit
+
+
+def _segment_params(p1, d1, p2, d2, tiny_sq):
+    """Closest parameters (s, t) in [0, 1] of P(s) = p1 + s d1 and Q(t) = p2 + t d2.
+
+    All arguments are 3-tuples of broadcastable component arrays. Returns (s, t, diff,
+    amp_sq) with diff = Q(t) - P(s) as a 3-tuple and amp_sq the squared rounding
+    amplification of diff (see below).
+    """
+    r, aa, ee, bb, cc, ff, fit = _normal_equations(p1, d1, p2, d2, tiny_sq)
 
     def gap(s, t):
         return tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
@@ -355,19 +367,11 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     p2, q2 = _split(y.a), _split(y.b)
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
-    r = tuple(p1[i] - p2[i] for i in range(3))
-    aa, ee, bb = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
-    cc, ff = _dot(d1, r), _dot(d2, r)
-    deg1, deg2 = aa <= tiny_sq, ee <= tiny_sq
-    inv_a = jnp.where(deg1, 0.0, 1.0 / jnp.where(deg1, 1.0, aa))
-    inv_e = jnp.where(deg2, 0.0, 1.0 / jnp.where(deg2, 1.0, ee))
+    _, aa, ee, bb, cc, ff, fit = _normal_equations(p1, d1, p2, d2, tiny_sq)
     den = aa * ee - bb * bb
     ok = den > 16.0 * jnp.finfo(x.dtype).eps * aa * ee
-    s = jnp.where(ok, jnp.clip((bb * ff - cc * ee) / jnp.where(ok, den, 1.0), 0.0, 1.0), 0.0)
-    t = jnp.where(deg2, 0.0, (bb * s + ff) * inv_e)
-    s = jnp.where((t < 0.0) | deg2, jnp.clip(-cc * inv_a, 0.0, 1.0),
-                  jnp.where(t > 1.0, jnp.clip((bb - cc) * inv_a, 0.0, 1.0), s))
-    s, t = jnp.where(deg1, 0.0, s), jnp.clip(t, 0.0, 1.0)
+    s, t = fit(jnp.where(ok, jnp.clip((bb * ff - cc * ee) / jnp.where(ok, den, 1.0), 0.0,
+                                      1.0), 0.0))
     gap = tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
     return jnp.sqrt(_dot(gap, gap)) - x.radius - y.radius
 
