@@ -215,15 +215,8 @@ def _turn(v, accel, dt):
     gamma / beta (e.g. gamma = 1000, beta = 1, dt = 0.01 s reached inf in ~75 steps).
     v, accel (..., 3); returns (..., 3). Zero speed or zero accel: v unchanged.
     """
-    tiny = 1e-30 if v.dtype == jnp.float64 else 1e-18
-    vv = jnp.sum(v * v, axis=-1, keepdims=True)
-    aa = jnp.sum(accel * accel, axis=-1, keepdims=True)
-    ok = (vv > tiny) & (aa > tiny)
-    speed = jnp.sqrt(jnp.where(ok, vv, 1.0))
-    amag = jnp.sqrt(jnp.where(ok, aa, 1.0))
-    angle = dt * amag / speed
-    turned = v * jnp.cos(angle) + (speed / amag) * accel * jnp.sin(angle)
-    return jnp.where(ok, turned, v)
+    split = lambda a: tuple(a[..., i] for i in range(3))  # noqa: E731
+    return jnp.stack(_turn_components(split(v), split(accel), dt), axis=-1)
 
 
 def _ramp(z):
@@ -284,7 +277,7 @@ def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
 
 
 def _turn_components(v, accel, dt):
-    """`_turn` on 3-tuples of component arrays."""
+    """`_turn` on 3-tuples of component arrays (see `_turn`)."""
     tiny = 1e-30 if jnp.result_type(v[0]) == jnp.float64 else 1e-18
     vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     aa = accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2]

@@ -27,7 +27,7 @@ from jaxdmp.control import (
     arm_step,
 )
 from jaxdmp.dmp import DMP
-from jaxdmp.geometry import Capsule, as_capsule
+from jaxdmp.geometry import Capsule, _split, as_capsule
 from jaxdmp.monitor import Obstacles, _check_arm_inputs
 
 __all__ = ["Scenario", "Trajectory", "rollout", "scenario"]
@@ -169,7 +169,7 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
     init = (x0, zeros, jnp.ones(lead, dtype))
     goal0 = split(sc.goal if xs["goal"] is None else xs["goal"][0])
     world0 = _components(obs, dtype)  # static: computed once, outside the loop
-    vel = None if sc.obstacle_velocity is None else split_last(sc.obstacle_velocity)
+    vel = None if sc.obstacle_velocity is None else _split(sc.obstacle_velocity)
     gvel = split(sc.goal_velocity)
     goal_c = split(sc.goal)
 
@@ -198,10 +198,6 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
     stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
     return Trajectory(stack(x), stack(v), None, None, stack(field), clear, stack(goals))
 
-
-def split_last(v):
-    """(..., 3) -> 3-tuple of (...) component arrays."""
-    return tuple(v[..., i] for i in range(3))
 
 
 _rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config"))
