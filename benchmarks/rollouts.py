@@ -7,17 +7,23 @@
    of a scalar loss with respect to gamma and beta (goal <= 4x the forward time); compile times
    apart (ahead-of-time `lower().compile()`, then timed runs).
 2. Cartesian point DMPs with 16 obstacles: steps/s (goal >= 1e7), against movement-primitives
-   `DMP.open_loop` with `CouplingTermObstacleAvoidance3D` in the same run. Its coupling term
-   takes one obstacle; 16 obstacles use a user-level sum of 16 such terms (its API has no
+   `DMP.open_loop` with `CouplingTermObstacleAvoidance3D` in the same process. Its coupling
+   term takes one obstacle; 16 obstacles use a user-level sum of 16 such terms (its API has no
    multi-obstacle term), and 1 obstacle is timed too (the anchor's setting).
 3. A breakdown of one arm step (standalone jitted pieces) to show where a step's time goes.
 
-`--quick` shrinks every size for a smoke run. float32.
+Parts 1 and 2 run once per process setting, each in a fresh subprocess (the CPU device
+count is fixed when JAX starts): JAX's default (one CPU device), and `jaxdmp.cpu_devices()`
+(two devices per core) with the scenario batch split over them, as `sharded_rollout` runs
+it. `--quick` shrinks every size for a smoke run. float32.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+import subprocess
 import sys
 import time
 
@@ -89,6 +95,17 @@ def _run(call, repeats, max_time=120.0):
     return np.asarray(times)
 
 
+def _split_over_devices(tree, batch):
+    """The scenario batch split over every device (no-op on one): as `sharded_rollout`."""
+    import jax
+
+    from jaxdmp import sharding
+
+    if jax.device_count() == 1:
+        return tree
+    return sharding.shard_scenarios(tree, sharding.scenario_mesh(), batch)
+
+
 def arm_rollouts(n_arms, steps, n_obs, quick):
     import jax
     import jax.numpy as jnp
@@ -97,11 +114,11 @@ def arm_rollouts(n_arms, steps, n_obs, quick):
     from jaxdmp.rollout import _rollout
 
     arm, sc, goal = arm_scene(jaxdmp, n_arms, n_obs)
+    sc, goal = _split_over_devices((sc, jnp.asarray(goal)), n_arms)
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
     gains = jaxdmp.gains(dtype=jnp.float32)
     cfg = jaxdmp.ControlConfig(whole_arm=True)
     dt = 0.01
-    goal = jnp.asarray(goal)
 
     def forward(g, sc):
         return _rollout(arm, dmp, g, sc, steps, dt, cfg, None, None)
@@ -116,13 +133,14 @@ def arm_rollouts(n_arms, steps, n_obs, quick):
     fwd, fwd_compile = _aot(jax.jit(forward), gains, sc)
     grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
     grd, grad_compile = _aot(grad, gains.gamma, gains.beta, sc)
-    tf = _run(lambda: fwd(gains, sc), 1 if not quick else 3)
+    tf = _run(lambda: fwd(gains, sc), 3)
     tr = fwd(gains, sc)
-    tg = _run(lambda: grd(gains.gamma, gains.beta, sc), 1 if not quick else 3)
+    tg = _run(lambda: grd(gains.gamma, gains.beta, sc), 2 if not quick else 3)
     (val, (dgamma, dbeta)) = grd(gains.gamma, gains.beta, sc)
     f_s, g_s = float(np.min(tf)), float(np.min(tg))
     clear = np.asarray(tr.clearance)
     return {
+        "devices": jax.device_count(),
         "arms": n_arms, "steps": steps, "obstacles": n_obs, "whole_arm": True, "dt s": dt,
         "forward s": f_s, "forward runs": len(tf), "forward compile s": fwd_compile,
         "us per arm-step": 1e6 * f_s / (n_arms * steps),
@@ -148,7 +166,6 @@ def arm_step_breakdown(n_arms, n_obs, quick):
     import jaxdmp
     from benchmarks import timing
     from jaxdmp import control
-    from jaxdmp.field import _steering
     from jaxdmp.geometry import _nearest
 
     arm, sc, goal = arm_scene(jaxdmp, n_arms, n_obs)
@@ -160,7 +177,9 @@ def arm_step_breakdown(n_arms, n_obs, quick):
     goal = jnp.asarray(goal)
     st = control.ArmState(q, jnp.zeros_like(x0), jnp.ones(x0.shape[:-1], jnp.float32))
     caps, mask = control._obstacles_for_arms(sc.obstacles, kin.capsules, True)
-    pts, _ = control._closest_points(x0, 0.0, caps, mask)
+    world = control._components(jaxdmp.Obstacles(caps, mask), jnp.float32)
+    ga = jax.tree.map(lambda v: v[..., None], g)
+    split = lambda u: tuple(u[..., i] for i in range(3))  # noqa: E731
     v = jnp.full_like(x0, 0.1)
     fns = {
         "whole step (whole arm)": (jax.jit(lambda s: control.arm_step(
@@ -170,12 +189,13 @@ def arm_step_breakdown(n_arms, n_obs, quick):
             jaxdmp.ControlConfig(whole_arm=False))), (st,)),
         "kinematics: FK + link/EE Jacobians": (jax.jit(lambda q: arm.kinematics(q)), (q,)),
         "FK + capsules only": (jax.jit(lambda q: arm.kinematics(q).capsules), (q,)),
-        "links x obstacles nearest (with witnesses)": (jax.jit(
-            lambda k: _nearest(k, caps, mask[..., None, :])), (kin.capsules,)),
-        "EE closest points (general capsule kernel)": (jax.jit(
-            lambda x: control._closest_points(x, 0.0, caps, mask)), (x0,)),
-        "EE steering field (16 points)": (jax.jit(lambda x, v: _steering(
-            x, v, pts, g.gamma, g.beta, g.distance_decay, mask)), (x0, v)),
+        "links x spheres nearest, sphere kernel (with witnesses)": (jax.jit(
+            lambda k: _nearest(k, caps, mask[..., None, :], True)), (kin.capsules,)),
+        "links x spheres nearest, capsule kernel (with witnesses)": (jax.jit(
+            lambda k: _nearest(k, caps, mask[..., None, :], False)), (kin.capsules,)),
+        "EE closest points + steering field (16 obstacles)": (jax.jit(
+            lambda x, v: control._field_components(split(x), split(v), world, ga, 0.0)),
+            (x0, v)),
     }
     calls = {k: (lambda f=f, a=a: jax.block_until_ready(f(*a))) for k, (f, a) in fns.items()}
     times = timing.interleaved(calls, 3 if quick else 10, 0.1 if quick else 1.0, 60.0)
@@ -198,16 +218,22 @@ def point_rollouts(n_points, steps, n_obs, quick):
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
     g = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, beta=jaxdmp.BETA_PYDMP, dtype=jnp.float32)
     dt = 0.001
+    import jax
+
     rows = []
     for n in (n_points, 1):
         sc, _ = point_scene(jaxdmp, n, n_obs)
+        if n > 1:
+            sc = _split_over_devices(sc, n)
         cfg = jaxdmp.ControlConfig()
         comp, compile_s = _aot(_rollout_jit, None, dmp, g, sc, steps, dt, cfg, None, None)
         t = _run(lambda comp=comp, sc=sc: comp(None, dmp, g, sc, dt, None, None),
                  2 if n > 1 else 20, 60.0)
         best = float(np.min(t))
         tr = comp(None, dmp, g, sc, dt, None, None)
-        rows.append({"impl": "jaxdmp.rollout (point, jit)", "points": n, "obstacles": n_obs,
+        rows.append({"impl": "jaxdmp.rollout (point, jit)",
+                     "devices": jax.device_count() if n > 1 else 1,
+                     "points": n, "obstacles": n_obs,
                      "steps": steps, "s": best, "steps per s": n * steps / best,
                      "compile s": compile_s,
                      "hlo": timing.hlo_stats(comp.as_text()),
@@ -264,37 +290,74 @@ def movement_primitives_rows(n_obs, quick):
     return rows
 
 
-def main(quick: bool = False) -> dict:
+SETTINGS = {
+    "one CPU device (JAX default)": None,
+    "jaxdmp.cpu_devices() (2 per core), batch split": "auto",
+}
+
+
+def _setting_rows(quick: bool) -> dict:
+    """Parts 1 and 2 in this process (its device count as it is)."""
     from benchmarks import timing
 
     n_arms, steps = (64, 50) if quick else (1024, 1000)
     n_points, p_steps = (1024, 100) if quick else (8192, 1000)
     n_obs = 16
     arm = arm_rollouts(n_arms, steps, n_obs, quick)
-    breakdown, step_hlo = arm_step_breakdown(n_arms, n_obs, quick)
-    in_scan_ms = 1e3 * arm["forward s"] / steps
-    breakdown.append({"piece": "in-scan step (forward s / steps)", "ms": in_scan_ms,
-                      "us per arm": 1e3 * in_scan_ms / n_arms})
     points = point_rollouts(n_points, p_steps, n_obs, quick)
     mp = movement_primitives_rows(n_obs, quick)
-    batched = points[0]["steps per s"]
-    single = points[1]["steps per s"]
+    batched, single = points[0]["steps per s"], points[1]["steps per s"]
     for r in mp:
         if "steps per s" in r:
             r["jaxdmp batched / this"] = batched / r["steps per s"]
             r["jaxdmp 1 point / this"] = single / r["steps per s"]
     mp16 = next((r for r in mp if r.get("obstacles") == n_obs and "steps per s" in r), None)
-    res = {
-        "env": timing.environment(), "arm": arm, "arm_step_breakdown": breakdown,
-        "arm_step_hlo": step_hlo, "points": points, "movement_primitives": mp,
+    return {
+        "env": timing.environment(), "arm": arm, "points": points, "movement_primitives": mp,
         "goals": {
-            **GOALS,
             "point steps per s": batched,
             "met point >= 1e7 steps/s": batched >= GOALS["point steps per s"],
             "ratio vs movement-primitives, 16 obstacles":
                 batched / mp16["steps per s"] if mp16 else None,
         },
     }
+
+
+def _worker(setting: str, quick: bool) -> None:
+    import jaxdmp
+
+    if SETTINGS[setting] == "auto":
+        jaxdmp.cpu_devices()
+    print(json.dumps(_setting_rows(quick), default=float))
+
+
+def _run_setting(setting: str, quick: bool) -> dict:
+    cmd = [sys.executable, "-m", "benchmarks.rollouts", "--worker", setting]
+    if quick:
+        cmd.append("--quick")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, cwd=root)
+        line = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1]
+        return {"setting": setting, **json.loads(line)}
+    except (subprocess.SubprocessError, IndexError, json.JSONDecodeError) as err:
+        tail = proc.stderr[-2000:] if "proc" in locals() else ""
+        return {"setting": setting, "error": f"{err!r}: {tail}"}
+
+
+def main(quick: bool = False) -> dict:
+    from benchmarks import timing
+
+    n_arms, steps = (64, 50) if quick else (1024, 1000)
+    settings = [_run_setting(name, quick) for name in SETTINGS]
+    breakdown, step_hlo = arm_step_breakdown(n_arms, 16, quick)
+    ok = [r for r in settings if "arm" in r]
+    if ok:
+        in_scan_ms = 1e3 * ok[0]["arm"]["forward s"] / steps
+        breakdown.append({"piece": "in-scan step (forward s / steps), one device",
+                          "ms": in_scan_ms, "us per arm": 1e3 * in_scan_ms / n_arms})
+    res = {"env": timing.environment(), "settings": settings,
+           "arm_step_breakdown": breakdown, "arm_step_hlo": step_hlo, "goals": dict(GOALS)}
     print(markdown(res))
     return res
 
@@ -302,28 +365,42 @@ def main(quick: bool = False) -> dict:
 def markdown(res: dict) -> str:
     from benchmarks import timing
 
-    a = res["arm"]
-    cols = ["arms", "steps", "obstacles", "forward s", "forward compile s", "us per arm-step",
-            "grad s", "grad compile s", "grad / forward", "grad finite", "min clearance m",
-            "scenes with contact"]
-    met = [k for k in a if k.startswith("met")]
-    prow = [{k: v for k, v in r.items() if k != "hlo"} for r in res["points"]]
-    return "\n".join([
-        "### Arm rollouts (whole-arm monitoring every step), float32", "",
-        timing.table([a], cols + met), "",
-        f"goals: forward <= {GOALS['arm forward s']} s (1024 x 1000), grad <= "
-        f"{GOALS['grad / forward']}x forward; d loss / d gamma = {a['d loss / d gamma']:.3g}, "
-        f"d loss / d beta = {a['d loss / d beta']:.3g}", "",
-        "### One arm step, standalone pieces (same batch)", "",
-        timing.table(res["arm_step_breakdown"], ["piece", "ms", "us per arm"]), "",
-        "### Point DMPs, 16 obstacles", "",
-        timing.table(prow + res["movement_primitives"],
-                     ["impl", "points", "obstacles", "steps", "s", "steps per s", "compile s",
-                      "jaxdmp batched / this", "jaxdmp 1 point / this"]), "",
-        f"goal >= 1e7 steps/s: {res['goals']['met point >= 1e7 steps/s']} "
-        f"({res['goals']['point steps per s']:.3g} steps/s)",
-    ])
+    cols = ["devices", "arms", "steps", "obstacles", "forward s", "forward compile s",
+            "us per arm-step", "grad s", "grad compile s", "grad / forward", "grad finite",
+            "min clearance m", "scenes with contact"]
+    out = ["### Arm rollouts (whole-arm monitoring every step), float32", ""]
+    arms, points, errors = [], [], []
+    for r in res["settings"]:
+        if "error" in r:
+            errors.append(f"{r['setting']}: {r['error'][:300]}")
+            continue
+        arms.append({"setting": r["setting"], **r["arm"]})
+        points += [{"setting": r["setting"], **{k: v for k, v in p.items() if k != "hlo"}}
+                   for p in r["points"] + r["movement_primitives"]]
+    met = sorted({k for a in arms for k in a if k.startswith("met")})
+    out += [timing.table(arms, ["setting"] + cols + met), "",
+            f"goals: forward <= {GOALS['arm forward s']} s (1024 x 1000), grad <= "
+            f"{GOALS['grad / forward']}x forward"]
+    for a in arms:
+        out.append(f"- {a['setting']}: d loss / d gamma = {a['d loss / d gamma']:.3g}, "
+                   f"d loss / d beta = {a['d loss / d beta']:.3g}")
+    out += ["", "### One arm step, standalone pieces (same batch, one device)", "",
+            timing.table(res["arm_step_breakdown"], ["piece", "ms", "us per arm"]), "",
+            "### Point DMPs, 16 obstacles", "",
+            timing.table(points, ["setting", "impl", "devices", "points", "obstacles", "steps",
+                                  "s", "steps per s", "compile s", "jaxdmp batched / this",
+                                  "jaxdmp 1 point / this"]), ""]
+    for r in res["settings"]:
+        if "goals" in r:
+            out.append(f"- {r['setting']}: goal >= 1e7 steps/s: "
+                       f"{r['goals']['met point >= 1e7 steps/s']} "
+                       f"({r['goals']['point steps per s']:.3g} steps/s)")
+    out += [f"- failed: {e}" for e in errors]
+    return "\n".join(out)
 
 
 if __name__ == "__main__":
-    main(quick="--quick" in sys.argv)
+    if "--worker" in sys.argv:
+        _worker(sys.argv[sys.argv.index("--worker") + 1], "--quick" in sys.argv)
+    else:
+        main(quick="--quick" in sys.argv)

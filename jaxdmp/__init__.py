@@ -58,7 +58,13 @@ from jaxdmp.scenarios import (
     sample_point,
     split_key,
 )
-from jaxdmp.sharding import initialize_distributed, scenario_mesh, shard_scenarios, sharded_rollout
+from jaxdmp.sharding import (
+    cpu_devices,
+    initialize_distributed,
+    scenario_mesh,
+    shard_scenarios,
+    sharded_rollout,
+)
 from jaxdmp.tuning import (
     Evaluation,
     Losses,
@@ -124,6 +130,7 @@ __all__ = [
     "Trajectory",
     "rollout",
     "scenario",
+    "cpu_devices",
     "initialize_distributed",
     "scenario_mesh",
     "shard_scenarios",

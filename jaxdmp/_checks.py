@@ -102,3 +102,12 @@ def broadcast_batch(name: str, *shapes):
     except ValueError as err:
         shown = list(map(tuple, shapes))
         raise ValueError(f"{name}: batch shapes {shown} do not broadcast") from err
+
+
+def backend_started() -> bool:
+    """True once JAX has started a backend (process-level options are then fixed)."""
+    try:
+        from jax._src import xla_bridge
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):  # private API moved: assume not started
+        return False

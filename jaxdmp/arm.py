@@ -34,6 +34,7 @@ from jaxdmp.kinematics import (
     _fk,
     _float_dtype,
     _jacobians,
+    _take_static,
     call_bound,
     prepare,
 )
@@ -102,8 +103,10 @@ def _world_capsules(local: Capsule, poses) -> Capsule:
 
 
 def _compose(a, b):
-    """a @ b for (..., 4, 4) poses, as broadcast multiply-adds."""
-    return sum(a[..., :, m, None] * b[..., None, m, :] for m in range(4))
+    """a @ b for (..., 4, 4) poses, column by column as multiply-adds: no dot kernel, and no
+    broadcast of a's columns (whose transpose in reverse mode would be a reduce)."""
+    return jnp.stack([sum(a[..., :, m] * b[..., m, j, None] for m in range(4))
+                      for j in range(4)], axis=-1)
 
 
 # --------------------------------------------------------------------------------- Arm
@@ -286,18 +289,43 @@ def _base(arm, base, dtype):
 
 def _arm_link_poses(arm: Arm, q, base):
     poses = _fk(arm.chain, q, _base(arm, base, q.dtype))
-    return jnp.take(poses, np.asarray(arm.link_frames), axis=-3)
+    return _take_static(poses, arm.link_frames, axis=-3)
 
 
 def _arm_kinematics(arm: Arm, q, base) -> ArmKinematics:
     dtype = q.dtype
     poses = _fk(arm.chain, q, _base(arm, base, dtype))  # (..., F, 4, 4)
-    link_poses = jnp.take(poses, np.asarray(arm.link_frames), axis=-3)
+    link_poses = _take_static(poses, arm.link_frames, axis=-3)
     link_jac = _jacobians(arm.chain, poses, arm.link_frames, link_poses[..., :3, 3])
     ee_pose = _compose(poses[..., arm.ee_frame, :, :], arm.tool.astype(dtype))
     ee_jac = _jacobians(arm.chain, poses, (arm.ee_frame,), ee_pose[..., None, :3, 3])[..., 0, :, :]
     caps = _world_capsules(arm.local_capsules, link_poses)
     return ArmKinematics(link_poses, link_jac, caps, ee_pose, ee_jac)
+
+
+def _controller_kinematics(arm, q, base):
+    """What the whole-arm controller needs: (ArmKinematics, point_jacobians) with
+    point_jacobians(points (..., L, 3) on the links) -> (..., L, 3, dof) linear Jacobians.
+
+    For an `Arm` the link Jacobians are not built (link_jacobians is None): the point
+    Jacobians come straight from the joint axes (z_j x (p - o_j)), cheaper than building the
+    6-row link Jacobians and shifting them. Other arms: shifted link Jacobians."""
+    if not isinstance(arm, Arm):
+        kin = arm.kinematics(q, base)
+        jv, jw = kin.link_jacobians[..., :3, :], kin.link_jacobians[..., 3:, :]
+        origin = kin.link_poses[..., :3, 3]
+        stacked = lambda p: jnp.stack(p, -1) if isinstance(p, tuple) else p  # noqa: E731
+        return kin, lambda points: _shifted_jacobian(jv, jw, stacked(points) - origin)
+    q, base = _prepare_arm(arm, q, base)
+    dtype = q.dtype
+    poses = _fk(arm.chain, q, _base(arm, base, dtype))
+    link_poses = _take_static(poses, arm.link_frames, axis=-3)
+    ee_pose = _compose(poses[..., arm.ee_frame, :, :], arm.tool.astype(dtype))
+    ee_jac = _jacobians(arm.chain, poses, (arm.ee_frame,), ee_pose[..., None, :3, 3])[..., 0, :, :]
+    caps = _world_capsules(arm.local_capsules, link_poses)
+    kin = ArmKinematics(link_poses, None, caps, ee_pose, ee_jac)
+    return kin, lambda points: _jacobians(arm.chain, poses, arm.link_frames, points,
+                                          linear_only=True)
 
 
 _arm_kinematics_jit = jax.jit(_arm_kinematics)

@@ -26,16 +26,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
-from jaxdmp.arm import _shifted_jacobian
+from jaxdmp.arm import _controller_kinematics
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
-from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering, _steering_toward
+from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
 from jaxdmp.geometry import (
     NO_CONTACT,
     Capsule,
     _inverse_length_sq,
-    _nearest,
+    _nearest_components,
     _point_axis,
-    _point_capsule,
     _tiny_length,
 )
 from jaxdmp.monitor import Obstacles
@@ -176,13 +175,6 @@ def _dls(jac, xdot, damping):
     return jnp.einsum("...in,...i->...n", jac, _solve_spd3(jjt, xdot))
 
 
-def _closest_points(x, radius, caps: Capsule, mask):
-    """Closest points of every obstacle to the point x (..., 3): (points (..., O, 3),
-    distances (..., O) with NO_CONTACT where masked)."""
-    pts, dist = _point_capsule(x, radius, caps)
-    return pts, jnp.where(mask, dist, jnp.asarray(NO_CONTACT, x.dtype))
-
-
 def _obstacles_for_arms(obs: Obstacles, caps: Capsule, other_arms: bool):
     """Per arm the obstacles it must avoid: the scene's obstacles and, optionally, every link
     of the other arms. Returns capsules (..., A, O') and mask (..., A, O')."""
@@ -256,15 +248,14 @@ def _components(obs: Obstacles, dtype):
     return a, d, _inverse_length_sq(d), c.radius, obs.mask
 
 
-def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
-                           config: ControlConfig):
-    """`point_step` on component arrays. state = (x 3-tuple, v 3-tuple, s); goal, x0
-    3-tuples; world from `_components`. Returns (x, v, s, (field 3-tuple, clearance))."""
-    x, v, s = state
+def _field_components(x, v, world, g: Gains, radius):
+    """The steering term of a point x from the closest points of every obstacle, and its
+    distances. x, v 3-tuples of (...); world from `_components` (..., O); g's arrays (...).
+    Returns (field 3-tuple (...), signed distances (..., O), NO_CONTACT where masked)."""
     a, d, inv_dd, r, mask = world
     _, gap, gg, inv = _point_axis(x, a, d, inv_dd)
     norm = gg * inv  # |gap|: from the axis to x
-    dist = jnp.where(mask, norm - r - config.ee_radius, jnp.asarray(NO_CONTACT, gg.dtype))
+    dist = jnp.where(mask, norm - r - radius, jnp.asarray(NO_CONTACT, gg.dtype))
     # The closest surface point is axis + r gap / |gap|, so the vector from x to it is
     # -gap (1 - r / |gap|): its direction is -+gap / |gap| and its length ||gap| - r|.
     # No second normalisation (one rsqrt less per obstacle and step).
@@ -274,6 +265,16 @@ def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
     has_a = (to_surface > _tiny_length(gg.dtype)) & (inv > 0)
     field = _steering_toward(v, tuple(gap[i] * sign for i in range(3)), to_surface, has_a,
                              g.gamma, g.beta, g.distance_decay, mask)
+    return field, dist
+
+
+def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
+                           config: ControlConfig):
+    """`point_step` on component arrays. state = (x 3-tuple, v 3-tuple, s); goal, x0
+    3-tuples; world from `_components`. Returns (x, v, s, (field 3-tuple, clearance))."""
+    x, v, s = state
+    field, dist = _field_components(x, v, world, g, config.ee_radius)
+
     def comp(arr):  # (..., dim) or (..., 1) parameters -> 3 components, own batch shape
         arr = jnp.asarray(arr)
         arr = jnp.broadcast_to(arr, (*arr.shape[:-1], 3)) if arr.ndim else jnp.full(3, arr)
@@ -322,15 +323,18 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     Returns:
         (new ArmState, StepRecord).
     """
-    kin = arm.kinematics(state.q, base)
+    kin, point_jacobians = _controller_kinematics(arm, state.q, base)
     dtype = kin.ee_pose.dtype
     x = kin.ee_pose[..., :3, 3]
     caps, mask = _obstacles_for_arms(obs, kin.capsules, config.other_arms)
     ga = jax.tree.map(lambda v: jnp.asarray(v, dtype)[..., None], g)  # per arm of a scene
 
     # End effector: steering from the closest point of every obstacle (volumetric obstacles).
-    pts, ee_dist = _closest_points(x, config.ee_radius, caps, mask)
-    field = _steering(x, state.v, pts, ga.gamma, ga.beta, ga.distance_decay, mask)
+    split = lambda u: tuple(u[..., i] for i in range(3))  # noqa: E731
+    field, ee_dist = _field_components(split(x), split(state.v),
+                                       _components(Obstacles(caps, mask), dtype), ga,
+                                       config.ee_radius)
+    field = jnp.stack(field, axis=-1)
     dstate = DMPState(x, state.v, state.s)
     tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
     _, vdot, _ = _acceleration(dmp, dstate, goal, x0, 0.0)
@@ -339,17 +343,18 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     qdot = _dls(jac, v_des / tau, config.damping)
 
     # Every link against its nearest obstacle: the clearance, and the whole-arm avoidance.
-    near = _nearest(kin.capsules, caps, mask[..., None, :])
-    d = near.separation.distance  # (..., A, L)
+    # Spheres alone (no other arms' links among the obstacles): point-segment kernels.
+    spheres = obs.spheres and not (config.other_arms and kin.capsules.radius.shape[-2] > 1)
+    _, valid, (d, c, _, normal) = _nearest_components(kin.capsules, caps, mask[..., None, :],
+                                                      spheres)  # (..., A, L) components
     if config.whole_arm:
-        c = near.separation.point_x  # (..., A, L, 3) on the link surface
-        origin = kin.link_poses[..., :3, 3]
-        jv, jw = kin.link_jacobians[..., :3, :], kin.link_jacobians[..., 3:, :]
-        r = c - origin
-        jc = _shifted_jacobian(jv, jw, r)  # point Jacobian of c on its link, (..., A, L, 3, dof)
+        jc = point_jacobians(c)  # point Jacobian of c on its link, (..., A, L, 3, dof)
         margin, rep = ga.margin[..., None], ga.repulsion[..., None]
-        push = rep * _ramp((margin - d) / margin) * near.valid
-        u = -near.separation.normal * push[..., None]  # away from the obstacle, m/s
+        push = rep * _ramp((margin - d) / margin) * valid
+        # Away from the obstacle, m/s. Per component, as everything from the nearest
+        # search: stacked (..., 3) results would transpose to pads, and a broadcast push
+        # to a reduce, in reverse mode (both slow kernels on XLA:CPU).
+        u = jnp.stack([-normal[i] * push for i in range(3)], axis=-1)
         q_avoid = jnp.sum(_dls(jc, u, config.damping), axis=-2)  # (..., A, dof)
         # Null space of the end-effector task: N q = q - J+ (J q).
         q_avoid = q_avoid - _dls(jac, jnp.einsum("...in,...n->...i", jac, q_avoid),

@@ -376,29 +376,6 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     return jnp.sqrt(_dot(gap, gap)) - x.radius - y.radius
 
 
-def _point_capsule(x, radius, caps: Capsule):
-    """A point (sphere of `radius`) against every capsule: the fast special case of
-    `_separation` (one clamped projection onto each axis, ~20 flops a pair).
-
-    x (..., 3), radius scalar, caps (..., O). Returns (points (..., O, 3) on the capsule
-    surfaces closest to x, signed distances (..., O)). A point exactly on an axis has no
-    direction: its closest point is returned as the axis point itself (distance -r - radius).
-    """
-    pts, dist = _point_capsule_components(
-        _split(x), radius, _split(caps.a),
-        tuple(caps.b[..., i] - caps.a[..., i] for i in range(3)), caps.radius)
-    return jnp.stack(pts, axis=-1), dist
-
-
-def _point_capsule_components(x, radius, a, d, r):
-    """`_point_capsule` on component arrays: x a 3-tuple of (...); a, d 3-tuples (..., O) of
-    the capsules' first endpoints and axes b - a; r (..., O). Returns (3-tuple of points
-    (..., O), distances (..., O))."""
-    axis_pt, gap, gg, inv = _point_axis(x, a, d)
-    pts = tuple(axis_pt[i] + r * gap[i] * inv for i in range(3))
-    return pts, gg * inv - r - radius
-
-
 def _inverse_length_sq(d):
     """1 / (d.d) for axes d (3-tuple of arrays), 0 for a sphere's zero axis (t = 0)."""
     dd = _dot(d, d)
@@ -452,14 +429,19 @@ def _expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
     return xe, ye
 
 
-def _nearest(x: Capsule, y: Capsule, mask) -> Nearest:
-    index, valid, sep = _nearest_components(x, y, mask)
+def _nearest(x: Capsule, y: Capsule, mask, spheres: bool = False) -> Nearest:
+    index, valid, sep = _nearest_components(x, y, mask, spheres)
     return Nearest(index, _stacked(sep), valid)
 
 
-def _nearest_components(x: Capsule, y: Capsule, mask):
+def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False):
     """`_nearest` with the winners' separations left as component arrays: (index, valid,
-    (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple))."""
+    (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple)).
+
+    `spheres` (static): every capsule of y is a sphere (a == b; `Obstacles.spheres`), so the
+    point-segment kernels serve (the caller guarantees it; y.b is not read)."""
+    if spheres:
+        return _nearest_spheres(x, y, mask)
     index, valid, win = _nearest_candidates(x, y, mask)
     lead, n_x = index.shape[:-1], x.radius.shape[-1]
     xp = jnp.broadcast_to(_packed(x), (*lead, n_x, 7))
@@ -500,9 +482,72 @@ def _nearest_candidates(x: Capsule, y: Capsule, mask):
     return index, valid, jnp.take_along_axis(packed, index[..., None], axis=-2)
 
 
+def _sphere_separation_components(p1, q1, r1, c, r2):
+    """`_separation_components` for a sphere y (centre c 3-tuple, radius r2): the same
+    results (the general kernel with q2 = p2 reduces to this projection) at a fraction of
+    the cost. Returns (distance, point_x, point_y, normal)."""
+    dtype = jnp.result_type(p1[0])
+    tiny_sq = _tiny_length(dtype) ** 2
+    eps = jnp.finfo(dtype).eps
+    d1 = tuple(q1[i] - p1[i] for i in range(3))
+    w = tuple(c[i] - p1[i] for i in range(3))
+    s = jnp.clip(_dot(w, d1) * _inverse_length_sq(d1), 0.0, 1.0)
+    diff = tuple(w[i] - s * d1[i] for i in range(3))  # axis point of x -> centre
+    floor_sq = jnp.maximum((64.0 * eps * (_max_abs(p1) + _max_abs(c) + _max_abs(d1))) ** 2,
+                           tiny_sq)
+    zero = jnp.zeros_like(s)
+    normal, _ = _unit_or(diff, _fallback_normal(d1, (zero, zero, zero), tiny_sq), floor_sq)
+    # Envelope theorem, as in `_separation_components`.
+    sg = jax.lax.stop_gradient
+    s0, n0 = sg(s), tuple(sg(v) for v in normal)
+    gap0 = tuple(w[i] - s0 * d1[i] for i in range(3))
+    norm0 = jnp.sqrt(sg(_dot(diff, diff)))
+    distance = norm0 + _dot(gap0, n0) - sg(_dot(gap0, n0)) - r1 - r2
+    px = tuple(p1[i] + s * d1[i] + r1 * normal[i] for i in range(3))
+    py = tuple(c[i] - r2 * normal[i] for i in range(3))
+    return distance, px, py, normal
+
+
+def _nearest_spheres(x: Capsule, y: Capsule, mask):
+    """`_nearest_components` for spheres y (..., M): the nearest by point-segment distances
+    (~4x cheaper than the segment-segment kernel), the winners picked by a one-hot product
+    (one small dot kernel; a gather here cost more than the whole selection), and their
+    exact separations by `_sphere_separation_components`."""
+    sg = jax.lax.stop_gradient
+    p = tuple(v[..., :, None] for v in _split(x.a))  # (..., N, 1)
+    d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
+    c = tuple(v[..., None, :] for v in _split(y.a))  # (..., 1, M)
+    w = tuple(c[i] - p[i] for i in range(3))
+    t = jnp.clip(_dot(w, d) * _inverse_length_sq(d), 0.0, 1.0)
+    g = tuple(w[i] - t * d[i] for i in range(3))
+    # x's radius is the same for every candidate of a row: left out of the comparison.
+    d_all = sg(jnp.sqrt(_dot(g, g)) - y.radius[..., None, :])
+    if mask is not None:
+        d_all = jnp.where(mask, d_all, jnp.inf)
+    index, d_min = _argmin_last(d_all)  # (..., N)
+    valid = jnp.isfinite(d_min)
+    rows = jnp.concatenate([y.a, y.radius[..., None]], axis=-1)  # (..., M, 4)
+    pick = (index[..., None] == jnp.arange(rows.shape[-2], dtype=index.dtype)).astype(rows.dtype)
+    win = jnp.einsum("...nm,...mk->...nk", pick, rows)  # exact: one 1 and zeros per row
+    p1, q1 = _split(x.a), _split(x.b)
+    shape = jnp.broadcast_shapes(x.radius.shape, index.shape)
+    p1, q1 = (tuple(jnp.broadcast_to(v, shape) for v in e) for e in (p1, q1))
+    dist, px, py, n = _sphere_separation_components(
+        p1, q1, x.radius, (win[..., 0], win[..., 1], win[..., 2]), win[..., 3])
+    dist = jnp.where(valid, dist, jnp.asarray(NO_CONTACT, dist.dtype))
+    return index, valid, (dist, px, py, n)
+
+
 _separation_jit = jax.jit(lambda x, y: _separation(*_prepare(x, y)))
 _pairwise_jit = jax.jit(lambda x, y: _separation(*_expand_pairs(*_prepare(x, y))))
-_nearest_jit = jax.jit(lambda x, y, mask: _nearest(*_prepare(x, y), mask))
+_nearest_jit = jax.jit(lambda x, y, mask, spheres: _nearest(*_prepare(x, y), mask, spheres),
+                       static_argnums=3)
+
+
+def _all_spheres(c: Capsule) -> bool:
+    """True when every capsule of c is concretely a sphere (a == b)."""
+    return (_checks.is_concrete(c.a) and _checks.is_concrete(c.b)
+            and bool(np.array_equal(np.asarray(c.a), np.asarray(c.b))))
 
 
 # --------------------------------------------------------------------------- public API
@@ -564,4 +609,5 @@ def nearest(x: Capsule, y: Capsule, mask=None) -> Nearest:
         except ValueError as err:
             raise ValueError(f"mask: shape {mask.shape} does not broadcast to the pair shape "
                              f"{pair_shape}") from err
-    return _nearest_jit(x, y, mask)
+    # Spheres for y (known here, from concrete values): the point-segment kernels.
+    return _nearest_jit(x, y, mask, _all_spheres(y))

@@ -348,39 +348,49 @@ def _fk_jvp(chain: Chain, primals, tangents):
     d_poses = jnp.zeros_like(poses)
     movable = [f for f in range(chain.n_frames) if chain.q_index[f] >= 0]
     if movable and not isinstance(dq, zero):
+        # On (...)-shaped components throughout: a broadcast of dq_j (or of a twist's
+        # components) over an axis would transpose, in reverse mode, to a reduce over that
+        # axis, and XLA:CPU runs small reduces as slow library calls (~2 ms a step at 1024
+        # arms); products of components transpose to fused multiply-adds.
         dq = jnp.broadcast_to(dq, (*poses.shape[:-3], chain.dof))
         axes = np.asarray(chain.axes) if _checks.is_concrete(chain.axes) else chain.axes
+        p = lambda f, r, c: poses[..., f, r, c]  # noqa: E731
         w, u = [], []  # per joint: angular and linear parts of dq_j times its twist
         for f in movable:
-            j = chain.q_index[f]
-            z = sum(poses[..., f, :3, i] * jnp.asarray(axes[f, i], dtype) for i in range(3))
+            dqj = dq[..., chain.q_index[f]]
+            z = [sum(p(f, i, k) * jnp.asarray(axes[f, k], dtype) for k in range(3))
+                 for i in range(3)]
             if chain.joint_types[f] in _ROTARY:
-                o = poses[..., f, :3, 3]
-                w.append(dq[..., j, None] * z)
-                u.append(dq[..., j, None] * jnp.cross(o, z))
+                o = [p(f, i, 3) for i in range(3)]
+                w.append([dqj * z[i] for i in range(3)])
+                u.append([dqj * (o[(i + 1) % 3] * z[(i + 2) % 3] - o[(i + 2) % 3] * z[(i + 1) % 3])
+                          for i in range(3)])
             else:
                 w.append(None)
-                u.append(dq[..., j, None] * z)
+                u.append([dqj * z[i] for i in range(3)])
         moved = _ancestor_mask(chain, range(chain.n_frames))  # (F, dof)
-        rows = []
+        frames = []
         for f in range(chain.n_frames):
             joints = [i for i, g in enumerate(movable) if moved[f, chain.q_index[g]]]
             ws = [w[i] for i in joints if w[i] is not None]
             us = [u[i] for i in joints]
-            t = poses[..., f, :3, :]  # (..., 3, 4)
             if not us:
-                rows.append(jnp.zeros_like(t))
+                frames.append(jnp.zeros_like(poses[..., f, :3, :]))
                 continue
-            uf = sum(us)
-            if ws:
-                wf = sum(ws)
-                top = jnp.stack([wf[..., (i + 1) % 3, None] * t[..., (i + 2) % 3, :]
-                                 - wf[..., (i + 2) % 3, None] * t[..., (i + 1) % 3, :]
-                                 for i in range(3)], axis=-2)
-            else:
-                top = jnp.zeros_like(t)
-            rows.append(top + jnp.concatenate([jnp.zeros_like(t[..., :3]), uf[..., None]], -1))
-        twist = jnp.stack(rows, axis=-3)  # (..., F, 3, 4)
+            uf = [sum(v[i] for v in us) for i in range(3)]
+            wf = [sum(v[i] for v in ws) for i in range(3)] if ws else None
+            rows = []
+            for i in range(3):  # row i of Omega_f T_f: (w x column) for each column, + u
+                cols = []
+                for c in range(4):
+                    e = (wf[(i + 1) % 3] * p(f, (i + 2) % 3, c)
+                         - wf[(i + 2) % 3] * p(f, (i + 1) % 3, c)) if wf else None
+                    if c == 3:
+                        e = uf[i] if e is None else e + uf[i]
+                    cols.append(jnp.zeros_like(uf[i]) if e is None else e)
+                rows.append(jnp.stack(cols, axis=-1))
+            frames.append(jnp.stack(rows, axis=-2))
+        twist = jnp.stack(frames, axis=-3)  # (..., F, 3, 4)
         d_poses = jnp.concatenate([twist, jnp.zeros_like(poses[..., 3:, :])], axis=-2)
     if rel is not None:
         d_poses = d_poses + sum(dbase[..., None, :, m, None] * rel[..., None, m, :]
@@ -438,29 +448,61 @@ def _ancestor_mask(chain: Chain, frames: Sequence[int]) -> np.ndarray:
     return mask
 
 
-def _jacobians(chain: Chain, poses, frames: Sequence[int], points):
+def _take_static(x, index, axis: int):
+    """jnp.take with static indices as slices: a gather's transpose is a scatter-add, the
+    slices' transposes are pads that fuse (XLA:CPU)."""
+    axis = axis % x.ndim
+    index = [int(i) % x.shape[axis] for i in np.asarray(index).reshape(-1)]
+    if index and index == list(range(index[0], index[0] + len(index))):
+        return jax.lax.slice_in_dim(x, index[0], index[0] + len(index), axis=axis)
+    return jnp.stack([jax.lax.index_in_dim(x, i, axis=axis, keepdims=False) for i in index],
+                     axis=axis)
+
+
+def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=False):
     """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`.
 
     poses: (..., F, 4, 4) world poses from `_fk`. Column j is [z_j x (p - o_j); z_j] for a
     rotary joint, [z_j; 0] for a prismatic one, zero for joints that do not move the frame.
-    Built row by row on (..., K, dof) components (one fusion, no transposes).
+    `linear_only`: the linear rows alone, (..., K, 3, dof) (point Jacobians).
+
+    Built point by point on (..., dof) components: the joint axes z_j and origins o_j are
+    shared by the K points, and broadcasting them over a K axis would make their cotangents
+    reductions over that middle axis in reverse mode (XLA:CPU: ~2 ms each at 1024 arms, the
+    largest cost of a controller step's gradient); K explicit terms sum by fused adds.
     """
     movable = np.asarray([f for f in range(chain.n_frames) if chain.q_index[f] >= 0], int)
     dtype = poses.dtype
+    n_rows = 3 if linear_only else 6
     if movable.size == 0:
-        return jnp.zeros((*points.shape[:-1], 6, 0), dtype)
-    joint_poses = jnp.take(poses, movable, axis=-3)  # (..., dof, 4, 4)
-    axes = chain.axes[movable].astype(dtype)  # (dof, 3)
-    z = [jnp.sum(joint_poses[..., i, :3] * axes, axis=-1)[..., None, :] for i in range(3)]
-    lever = [points[..., i, None] - joint_poses[..., None, :, i, 3] for i in range(3)]
-    rotary = jnp.asarray([chain.joint_types[f] in _ROTARY for f in movable])
-    mask = jnp.asarray(_ancestor_mask(chain, frames)).astype(dtype)  # (K, dof)
-    rot_mask, pri_mask = mask * rotary, mask * ~rotary
-    jv = [rot_mask * (z[(i + 1) % 3] * lever[(i + 2) % 3] - z[(i + 2) % 3] * lever[(i + 1) % 3])
-          + pri_mask * z[i] for i in range(3)]
-    jw = [rot_mask * z[i] for i in range(3)]
-    shape = jnp.broadcast_shapes(*(x.shape for x in jv))
-    return jnp.stack([jnp.broadcast_to(x, shape) for x in jv + jw], axis=-2)
+        return jnp.zeros((*points.shape[:-1], n_rows, 0), dtype)
+    joint_poses = _take_static(poses, movable, axis=-3)  # (..., dof, 4, 4)
+    axes = np.asarray(chain.axes)[movable] if _checks.is_concrete(chain.axes) else \
+        chain.axes[movable]
+    axes = axes.astype(dtype)  # (dof, 3)
+    # Written out (no reduce over an axis of 3: XLA:CPU makes that a library call).
+    z = [sum(joint_poses[..., i, k] * axes[:, k] for k in range(3)) for i in range(3)]
+    origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
+    rotary = np.asarray([chain.joint_types[f] in _ROTARY for f in movable])
+    mask = _ancestor_mask(chain, frames)  # (K, dof) static
+    per_point = []
+    for k in range(len(frames)):
+        rot, pri = mask[k] & rotary, mask[k] & ~rotary
+        lever = [(points[i][..., k, None] if isinstance(points, tuple)
+                  else points[..., k, i, None]) - origin[i] for i in range(3)]
+        rows = []
+        for i in range(3):
+            row = z[(i + 1) % 3] * lever[(i + 2) % 3] - z[(i + 2) % 3] * lever[(i + 1) % 3]
+            row = row * rot.astype(dtype) if not rot.all() else row
+            if pri.any():
+                row = row + pri.astype(dtype) * z[i]
+            rows.append(row)
+        if not linear_only:
+            rows += [z[i] * rot.astype(dtype) for i in range(3)]
+        shape = jnp.broadcast_shapes(*(r.shape for r in rows))
+        per_point.append(jnp.stack([jnp.broadcast_to(r, shape) for r in rows], axis=-2))
+    shape = jnp.broadcast_shapes(*(x.shape for x in per_point))
+    return jnp.stack([jnp.broadcast_to(x, shape) for x in per_point], axis=-3)
 
 
 def _frame_jacobian(chain: Chain, q, frame: int, point, base):

@@ -24,6 +24,7 @@ from jaxdmp.geometry import (
     Capsule,
     Nearest,
     Separation,
+    _all_spheres,
     _batch_shape,
     _expand_pairs,
     _nearest,
@@ -56,10 +57,15 @@ class Obstacles:
         capsules: Capsule (..., O), metres; entries with mask False are ignored (any finite
             values, e.g. zeros).
         mask: (..., O) bool, True for a present obstacle.
+        spheres: static: every capsule is a sphere (a == b), so the controller's link
+            distances use the point-segment kernels (~2x faster). `obstacles` sets it when
+            its input is concrete and every a equals its b; moving spheres stay spheres.
+            Entry points refuse True for capsules that are not spheres.
     """
 
     capsules: Capsule
     mask: jax.Array
+    spheres: bool = dataclasses.field(default=False, metadata=dict(static=True))
 
     @property
     def capacity(self) -> int:
@@ -92,7 +98,19 @@ def obstacles(capsules: Capsule, mask=None, capacity: int | None = None) -> Obst
         pad = [(0, 0)] * (len(shape) - 1) + [(0, extra)]
         a, b = jnp.pad(a, [*pad, (0, 0)]), jnp.pad(b, [*pad, (0, 0)])
         r, mask = jnp.pad(r, pad), jnp.pad(mask, pad)
-    return Obstacles(Capsule(a, b, r), mask)
+    return Obstacles(Capsule(a, b, r), mask, _all_spheres(Capsule(a, b, r)))
+
+
+def _check_obstacles(obs, name: str = "obstacles") -> None:
+    """The Python-boundary checks of an Obstacles: capsule fields, and `spheres` True only
+    for spheres (a == b; checked when concrete)."""
+    if not isinstance(obs, Obstacles):
+        raise TypeError(f"{name}: expected jaxdmp.Obstacles (see jaxdmp.obstacles)")
+    as_capsule(obs.capsules, name)
+    c = obs.capsules
+    if obs.spheres and _checks.is_concrete(c.a) and _checks.is_concrete(c.b) \
+            and not _all_spheres(c):
+        raise ValueError(f"{name}: spheres=True but some capsules have a != b")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,12 +314,7 @@ def synchronous_dispatch() -> None:
     """
     if not jax.config.read("jax_cpu_enable_async_dispatch"):
         return
-    try:
-        from jax._src import xla_bridge
-        started = xla_bridge.backends_are_initialized()
-    except (ImportError, AttributeError):  # private API moved: assume not started
-        started = False
-    if started:
+    if _checks.backend_started():
         raise RuntimeError(
             "synchronous_dispatch() must run before the first JAX computation of the process "
             "(the CPU backend already started with asynchronous dispatch); call it right "

@@ -27,8 +27,8 @@ from jaxdmp.control import (
     arm_step,
 )
 from jaxdmp.dmp import DMP
-from jaxdmp.geometry import Capsule, _split, as_capsule
-from jaxdmp.monitor import Obstacles, _check_arm_inputs
+from jaxdmp.geometry import Capsule, _split
+from jaxdmp.monitor import Obstacles, _check_arm_inputs, _check_obstacles
 
 __all__ = ["Scenario", "Trajectory", "rollout", "scenario"]
 
@@ -62,9 +62,7 @@ def scenario(start, goal, obstacles: Obstacles, goal_velocity=None, obstacle_vel
              base=None) -> Scenario:
     """A validated Scenario; the goal velocity defaults to zero, the obstacle velocity to None
     (a static world)."""
-    if not isinstance(obstacles, Obstacles):
-        raise TypeError("obstacles: expected jaxdmp.Obstacles (see jaxdmp.obstacles)")
-    as_capsule(obstacles.capsules, "obstacles")
+    _check_obstacles(obstacles)
     dtype = _checks.float_dtype(_checks.as_array("start", start), _checks.as_array("goal", goal))
     start = _checks.check_finite("start", _checks.as_float_array("start", start, dtype))
     goal = _checks.check_finite("goal", _checks.as_float_array("goal", goal, dtype))
@@ -112,7 +110,7 @@ class Trajectory(NamedTuple):
 def _moved(obs: Obstacles, velocity, t) -> Obstacles:
     shift = velocity * t
     c = obs.capsules
-    return Obstacles(Capsule(c.a + shift, c.b + shift, c.radius), obs.mask)
+    return Obstacles(Capsule(c.a + shift, c.b + shift, c.radius), obs.mask, obs.spheres)
 
 
 def _phase0(dmp: DMP, dtype):
@@ -126,7 +124,7 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
              goal_traj, obstacle_traj):
     dtype = sc.goal.dtype
     obs = Obstacles(jax.tree.map(lambda v: jnp.asarray(v, dtype), sc.obstacles.capsules),
-                    sc.obstacles.mask)
+                    sc.obstacles.mask, sc.obstacles.spheres)
     times = jnp.arange(steps, dtype=dtype) * dt
     xs = {"t": times, "goal": goal_traj, "obs": obstacle_traj}
     keep = jnp.exp(-config.goal_filter * dt) if config.goal_filter > 0 else 0.0
@@ -274,5 +272,5 @@ def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, a
     if obstacle_traj is not None:
         if not isinstance(obstacle_traj, Obstacles) or obstacle_traj.mask.shape[0] != steps:
             raise ValueError(f"obstacle_traj: expected Obstacles with a leading axis of {steps}")
-        as_capsule(obstacle_traj.capsules, "obstacle_traj")
+        _check_obstacles(obstacle_traj, "obstacle_traj")
     return _rollout_jit(arm, dmp, gains, scenario, steps, dt, config, goal_traj, obstacle_traj)

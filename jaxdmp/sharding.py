@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 
 import jax
 import numpy as np
@@ -48,6 +49,7 @@ from jaxdmp.rollout import Scenario, Trajectory, _check_call, rollout
 
 __all__ = [
     "SCENARIO_AXIS",
+    "cpu_devices",
     "assemble_scenarios",
     "gather",
     "global_scenario_mesh",
@@ -73,6 +75,50 @@ _EVENT_RANKS = {
 
 
 # --------------------------------------------------------------------------- meshes
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def cpu_devices(n: int | None = None) -> int:
+    """Makes this process's CPU appear as `n` JAX devices (default: two per usable core).
+
+    On a CPU-only machine JAX has one device, and a batched rollout then runs its many
+    small per-step kernels one after another, each on one core or split across cores with a
+    barrier per kernel. With several devices, `sharded_rollout` (default mesh: every device)
+    gives each device its own slice of the scenario batch and its own stream of kernels,
+    with no communication (scenarios never interact). Two devices per core beat one: while
+    one stream waits on a kernel launch, the other computes (on the 2-core CI machine, 4
+    devices against 2: 1.3x for point DMPs, 1.1x for Gen3 arms; against one device 1.8x and
+    1.9x, `python -m benchmarks.rollouts`).
+
+    This is JAX's own `jax_num_cpu_devices` option, read when the CPU backend starts: call
+    it before the process's first JAX computation. Returns n.
+
+    Raises:
+        ValueError: n is not a positive int.
+        RuntimeError: the backend already runs with another number of CPU devices.
+    """
+    if n is None:
+        n = 2 * _usable_cores()
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n: expected a positive int, got {n!r}")
+    n = int(n)
+    if _checks.backend_started():
+        have = jax.local_device_count("cpu") if jax.devices("cpu") else 0
+        if have != n:
+            raise RuntimeError(
+                f"cpu_devices({n}) must run before the first JAX computation of the process "
+                f"(the CPU backend already started with {have} device(s)); call it right "
+                f"after `import jaxdmp`, or set JAX_NUM_CPU_DEVICES={n} in the environment")
+        return n
+    jax.config.update("jax_num_cpu_devices", n)
+    return n
+
 
 
 def scenario_mesh(devices=None) -> Mesh:

@@ -131,6 +131,30 @@ def test_point_jacobian_matches_autodiff(gen3):
         jaxdmp.point_jacobian(k, 1.0, points[:, 0])
 
 
+def test_controller_point_jacobians_match_autodiff(gen3, functional):
+    """The controller's point Jacobians (from the joint axes for an Arm, from shifted link
+    Jacobians for a FunctionalArm) against jacfwd of the points fixed on their links."""
+    q = jnp.asarray(random_q(2, seed=5))
+    base = np.eye(4)
+    base[:3, 3] = [0.2, -0.1, 0.3]
+    frames = np.asarray(gen3.link_frames)
+    local = jnp.asarray(np.random.default_rng(6).uniform(-0.05, 0.05, (gen3.n_links, 3)))
+
+    def world(x):  # (L, 3): one local point on each link at x
+        t = kin._fk(gen3.chain, x, jnp.asarray(base))[frames]
+        return jnp.einsum("kij,kj->ki", t[:, :3, :3], local) + t[:, :3, 3]
+
+    points = jax.vmap(world)(q)
+    expected = jax.vmap(jax.jacfwd(world))(q)  # (2, L, 3, 7)
+    for model in (gen3, functional):
+        kin_, point_jacobians = arm_mod._controller_kinematics(model, q, base)
+        np.testing.assert_allclose(kin_.ee_jacobian, model.kinematics(q, base).ee_jacobian,
+                                   atol=1e-12)
+        np.testing.assert_allclose(point_jacobians(points), expected, atol=1e-12)
+        comps = tuple(points[..., i] for i in range(3))  # component form, as the step uses
+        np.testing.assert_allclose(point_jacobians(comps), expected, atol=1e-12)
+
+
 def test_functional_arm_matches_arm(gen3, functional):
     q = random_q(3, seed=4)
     base = np.eye(4)

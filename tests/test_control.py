@@ -5,6 +5,8 @@ hand-derived facts (straight-line DMP paths, limits), brute-force distances (tes
 and the contrast between end-effector-only and whole-arm avoidance on the same scene.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -319,6 +321,41 @@ def test_gamma_zero_arm_ee_only_ignores_obstacles(arm):
     b = rollout(dmp, gains(gamma=0.0), scenario(Q0[None], goal[None], free), 50, ARM_DT,
                 arm=arm, config=cfg)
     np.testing.assert_array_equal(a.q, b.q)
+
+
+def test_sphere_fast_path_matches_the_capsule_kernels(arm):
+    """Sphere obstacles (Obstacles.spheres, set by `obstacles`) take the point-segment
+    kernels in the whole-arm step; the same scene with the flag off runs the general
+    capsule kernels (checked against the oracle in test_geometry): same trajectory, same
+    gradient with respect to the obstacles' centres."""
+    rng = np.random.default_rng(5)
+    q0 = (Q0 + rng.normal(0, 0.1, (3, 1, 7)))
+    x0 = np.asarray(arm.kinematics(jnp.asarray(q0)).ee_pose[..., :3, 3])
+    centres = x0[:, :, None, :] + rng.uniform(-0.25, 0.25, (3, 1, 4, 3))
+    obs = obstacles(jaxdmp.sphere(centres[:, 0], np.full((3, 4), 0.05)))
+    assert obs.spheres
+    general = dataclasses.replace(obs, spheres=False)
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    cfg = ControlConfig(whole_arm=True)
+
+    def run(o):
+        return _rollout(arm, dmp, gains(), scenario(q0, x0 + 0.1, o), 12, ARM_DT, cfg, None,
+                        None)
+
+    fast, slow = jax.jit(run)(obs), jax.jit(run)(general)
+    for f in ("q", "x", "clearance", "field"):
+        np.testing.assert_allclose(getattr(fast, f), getattr(slow, f), atol=1e-10, err_msg=f)
+
+    def loss(c, o):
+        moved = dataclasses.replace(o, capsules=jaxdmp.Capsule(c, c, o.capsules.radius))
+        tr = run(moved)
+        return jnp.sum(tr.q[-1] ** 2) + jnp.sum(tr.clearance)
+
+    c = jnp.asarray(obs.capsules.a)
+    g_fast = jax.jit(jax.grad(lambda c: loss(c, obs)))(c)
+    g_slow = jax.jit(jax.grad(lambda c: loss(c, general)))(c)
+    assert np.all(np.isfinite(g_fast)) and float(np.abs(g_fast).max()) > 0
+    np.testing.assert_allclose(g_fast, g_slow, rtol=1e-7, atol=1e-10)
 
 
 def test_bad_rollout_input(arm):

@@ -274,14 +274,24 @@ def test_pairwise_against_oracle():
     np.testing.assert_allclose(sep.distance, want, atol=1e-12)
 
 
-def test_nearest_with_mask_against_brute_force():
+def nearest_kernel(spheres):
+    """The jitted nearest kernel with its sphere path forced on or off (the public `nearest`
+    picks it from concrete input)."""
+    from jaxdmp.geometry import _nearest_jit
+
+    return lambda x, y, mask=None: _nearest_jit(x, y, mask, spheres)
+
+
+@pytest.mark.parametrize("spheres", [True, False], ids=["sphere-kernel", "capsule-kernel"])
+def test_nearest_with_mask_against_brute_force(spheres):
     B, N, M = 3, 7, 16
     a1, b1, r1 = (v.reshape(B, N, *v.shape[1:]) for v in random_capsules(B * N))
+    a1[0, 0] = b1[0, 0]  # a zero-length link
     c, _, rs = random_capsules(B * M)
     c, rs = c.reshape(B, M, 3), rs.reshape(B, M)
     mask = RNG.random((B, M)) < 0.6
     mask[2] = False  # a scene with no valid obstacle
-    near = jaxdmp.nearest(caps(a1, b1, r1), jaxdmp.sphere(c, rs), mask=mask[:, None, :])
+    near = nearest_kernel(spheres)(caps(a1, b1, r1), jaxdmp.sphere(c, rs), mask[:, None, :])
     for bi in range(B):
         for i in range(N):
             d = np.array([oracles.capsule_distance(a1[bi, i], b1[bi, i], r1[bi, i],
@@ -298,12 +308,14 @@ def test_nearest_with_mask_against_brute_force():
     assert np.all(np.isfinite(near.separation.point_x))
 
 
-def test_nearest_gradient_flows_through_winner():
+@pytest.mark.parametrize("spheres", [True, False], ids=["sphere-kernel", "capsule-kernel"])
+def test_nearest_gradient_flows_through_winner(spheres):
     a1, b1, r1 = random_capsules(4)
     c, _, rs = random_capsules(6)
+    kernel = nearest_kernel(spheres)
 
     def total(c):
-        return jnp.sum(jaxdmp.nearest(caps(a1, b1, r1), jaxdmp.sphere(c, rs)).separation.distance)
+        return jnp.sum(kernel(caps(a1, b1, r1), jaxdmp.sphere(c, rs)).separation.distance)
 
     g = jax.grad(total)(jnp.asarray(c))
     eps = 1e-6
@@ -313,6 +325,69 @@ def test_nearest_gradient_flows_through_winner():
             dc[j, k] = eps
             fd = (total(jnp.asarray(c + dc)) - total(jnp.asarray(c - dc))) / (2 * eps)
             assert abs(float(fd) - float(g[j, k])) < 1e-6
+
+
+def sphere_corner_scenes():
+    """Links against sphere centres placed on their corners: on the axis (interior, at an
+    end, beyond an end), on a zero-length link, coincident, and in general position."""
+    a = np.array([[0.0, 0.0, 0.0]] * 6 + [[0.3, -0.2, 0.5]] * 2)
+    b = np.array([[1.0, 0.0, 0.0]] * 6 + [[0.3, -0.2, 0.5], [0.9, 0.4, 0.1]])
+    c = np.array([[0.4, 0.0, 0.0], [0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.5, 0.2, -0.1],
+                  [1.0, 0.0, 0.0], [0.5, 1e-13, 0.0], [0.3, -0.2, 0.5], [0.2, 0.9, 0.3]])
+    return a, b, np.full(8, 0.05), c, np.full(8, 0.1)
+
+
+def test_sphere_kernel_matches_capsule_kernel_at_corners():
+    """The sphere path gives the general kernel's values, witnesses, fallback normals and
+    gradients on every corner (the general kernel is checked against the oracle above)."""
+    a, b, r, c, rc = sphere_corner_scenes()
+    x, y = caps(a[:, None], b[:, None], r[:, None]), jaxdmp.sphere(c[:, None], rc[:, None])
+    got, want = nearest_kernel(True)(x, y), nearest_kernel(False)(x, y)
+    for f in ("distance", "point_x", "point_y", "normal"):
+        np.testing.assert_allclose(getattr(got.separation, f), getattr(want.separation, f),
+                                   atol=1e-12, err_msg=f)
+    want_d = [oracles.capsule_distance(a[i], b[i], r[i], c[i], c[i], rc[i]) for i in range(8)]
+    np.testing.assert_allclose(got.separation.distance[:, 0], want_d, atol=1e-12)
+
+    def loss(kernel, a, b, c):
+        s = kernel(caps(a[:, None], b[:, None], r[:, None]),
+                   jaxdmp.sphere(c[:, None], rc[:, None])).separation
+        return jnp.sum(s.distance) + jnp.sum(s.point_x * 0.3) + jnp.sum(s.point_y * 0.7)
+
+    args = tuple(jnp.asarray(v) for v in (a, b, c))
+    g1 = jax.grad(lambda *p: loss(nearest_kernel(True), *p), argnums=(0, 1, 2))(*args)
+    g2 = jax.grad(lambda *p: loss(nearest_kernel(False), *p), argnums=(0, 1, 2))(*args)
+    for u, v in zip(g1, g2):
+        assert np.all(np.isfinite(u))
+        # 1e-13 m off the axis the normal's derivative is ~1e13 (true): relative tolerance.
+        np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(v).max()))
+
+
+def test_sphere_kernel_gradients_match_finite_differences():
+    a1, b1, r1 = random_capsules(5)
+    c, _, rs = random_capsules(5)
+    kernel = nearest_kernel(True)
+
+    def f(a1, b1, c):
+        s = kernel(caps(a1[:, None], b1[:, None], r1[:, None]),
+                   jaxdmp.sphere(c[:, None], rs[:, None])).separation
+        return s.distance, s.point_x, s.normal
+
+    check_grads(f, tuple(jnp.asarray(v) for v in (a1, b1, c)), order=1, modes=("fwd", "rev"),
+                atol=1e-6, rtol=1e-6)
+
+
+def test_public_nearest_uses_the_sphere_kernel_for_spheres(monkeypatch):
+    from jaxdmp import geometry
+
+    seen = []
+    real = geometry._nearest_jit
+    monkeypatch.setattr(geometry, "_nearest_jit", lambda *a: seen.append(a[3]) or real(*a))
+    a1, b1, r1 = random_capsules(3)
+    c, d, rs = random_capsules(4)
+    jaxdmp.nearest(caps(a1, b1, r1), jaxdmp.sphere(c, rs))
+    jaxdmp.nearest(caps(a1, b1, r1), caps(c, d, rs))
+    assert seen == [True, False]
 
 
 # ------------------------------------------------------------------------ gradients

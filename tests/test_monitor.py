@@ -174,6 +174,25 @@ def test_monitor_set_base_moves_the_arm(arm):
         mon.move(0, [np.nan, 0.0, 0.0])
 
 
+def test_obstacles_know_when_they_are_spheres():
+    c = RNG.uniform(-1, 1, (3, 4, 3))
+    spheres = obstacles(jaxdmp.sphere(c, np.full((3, 4), 0.1)), capacity=6)  # padded too
+    assert spheres.spheres and spheres.capacity == 6
+    caps = obstacles(jaxdmp.Capsule(c, c + [0.0, 0.0, 0.2], np.full((3, 4), 0.1)))
+    assert not caps.spheres
+    seen = []  # under jit the values are not known: no claim is made
+    jax.jit(lambda a: seen.append(obstacles(jaxdmp.Capsule(a, a, 0.1)).spheres) or a)(c)
+    assert seen == [False]
+    # A flag that lies is refused at the boundary.
+    liar = Obstacles(caps.capsules, caps.mask, spheres=True)
+    goal = np.zeros((3, 3))
+    with pytest.raises(ValueError, match="spheres=True"):
+        jaxdmp.scenario(np.zeros((3, 3)), goal, liar)
+    # The flag is static pytree metadata: it survives tree maps and jit boundaries.
+    assert jax.tree.map(lambda v: v, spheres).spheres
+    assert jax.jit(lambda o: o)(spheres).spheres
+
+
 def test_synchronous_dispatch():
     """Refused once the backend runs (this process), effective in a fresh one."""
     import subprocess

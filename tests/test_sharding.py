@@ -91,9 +91,11 @@ def _reference():
 
 
 def _env(n_devices):
+    """The worker's environment; n_devices None: the worker sets its own device count."""
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
-                        f" --xla_force_host_platform_device_count={n_devices}").strip()
+    if n_devices is not None:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
+                            f" --xla_force_host_platform_device_count={n_devices}").strip()
     env["JAX_PLATFORMS"] = "cpu"
     env.pop("JAX_ENABLE_X64", None)
     return env
@@ -135,7 +137,8 @@ def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sharding")
     np.savez(tmp / "in.npz", **INPUTS)
     inp, port = tmp / "in.npz", _free_port()
-    jobs = {"devices": _Job(tmp, "devices", ["devices", inp], 4)}
+    # The devices worker asks for its 4 devices itself, with jaxdmp.cpu_devices(4).
+    jobs = {"devices": _Job(tmp, "devices", ["devices", inp], None)}
     for p in range(2):
         jobs[f"host{p}"] = _Job(tmp, f"host{p}", ["multihost", inp, port, 2, p], 2)
     try:
@@ -223,6 +226,16 @@ def test_rule_splits_batched_leaves_only():
     # time-major inputs (steps, B, ...) split along axis 1
     gt = sharding.shard_scenarios(np.zeros((STEPS, B, 3)), mesh, B, axis=1)
     assert gt.sharding.spec == sharding.P(None, sharding.SCENARIO_AXIS)
+
+
+def test_cpu_devices_refuses_once_started():
+    assert jax.device_count() == 1  # this process started with one CPU device
+    assert sharding.cpu_devices(1) == 1  # the count it already has: nothing to do
+    with pytest.raises(RuntimeError, match="before the first JAX computation"):
+        sharding.cpu_devices(3)
+    for bad in (0, -2, 2.0, True, "4"):
+        with pytest.raises(ValueError, match="positive int"):
+            sharding.cpu_devices(bad)
 
 
 def test_errors():

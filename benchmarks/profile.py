@@ -1,0 +1,126 @@
+"""Where a rollout step's time goes: XLA:CPU kernel times attributed to source lines.
+
+    python -m benchmarks.profile arm|point [--grad] [--steps N] [--top K]
+
+Runs one profiled call of a compiled rollout (1024 Gen3 arms x 16 spheres, whole-arm; or
+8192 point DMPs x 16 spheres), reads the kernel times from JAX's profiler trace, and
+attributes each kernel's time to the source lines of the operations fused into it (in
+proportion to their count), forward and backward apart. Prints the top kernels and the top
+lines, per step. Profiling adds overhead: read the shares, not the absolute times.
+
+This is how the controller's reverse-mode hot spots were found: reduces over small axes (the
+transposes of broadcasts) and pads (the transposes of slices of stacked arrays) that XLA:CPU
+runs as slow kernels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import glob
+import gzip
+import json
+import os
+import re
+import sys
+import tempfile
+
+
+def _compiled(kind: str, grad: bool, steps: int):
+    import jax
+    import jax.numpy as jnp
+
+    import jaxdmp
+    from benchmarks.rollouts import arm_scene, point_scene
+    from jaxdmp.rollout import _rollout
+
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
+    if kind == "arm":
+        arm, sc, _ = arm_scene(jaxdmp, 1024, 16)
+        gains, dt, cfg = jaxdmp.gains(dtype=jnp.float32), 0.01, jaxdmp.ControlConfig()
+    else:
+        arm, (sc, _) = None, point_scene(jaxdmp, 8192, 16)
+        gains = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, dtype=jnp.float32)
+        dt, cfg = 0.001, jaxdmp.ControlConfig()
+
+    def loss(gamma, beta, sc):
+        g = dataclasses.replace(gains, gamma=gamma, beta=beta)
+        tr = _rollout(arm, dmp, g, sc, steps, dt, cfg, None, None)
+        return jnp.mean(tr.x[-1] ** 2) + jnp.mean(jax.nn.softplus(-tr.clearance / 0.01))
+
+    fn = jax.value_and_grad(loss, argnums=(0, 1)) if grad else loss
+    args = (gains.gamma, gains.beta, sc)
+    return jax.jit(fn).lower(*args).compile(), args
+
+
+def _source_tables(hlo: str):
+    """stack_frame_id -> 'file:line' of the innermost frame, from the HLO's tables."""
+    head, rest = hlo.split("FunctionNames", 1)
+    files = dict(re.findall(r'^(\d+) "([^"]+)"$', head, re.M))
+    locs_text, frames_text = rest.split("FileLocations", 1)[1].split("StackFrames", 1)
+    locs = {k: (f, line) for k, f, line in re.findall(
+        r"^(\d+) \{file_name_id=(\d+) function_name_id=\d+ line=(\d+)", locs_text, re.M)}
+    frames = dict(re.findall(r"^(\d+) \{file_location_id=(\d+) parent_frame_id=\d+\}",
+                             frames_text, re.M))
+    return {k: f"{os.path.basename(files[locs[v][0]])}:{locs[v][1]}" for k, v in frames.items()
+            if v in locs and locs[v][0] in files}
+
+
+def attribute(hlo: str, kernel_us: dict) -> collections.Counter:
+    """Kernel times (name -> us) spread over ('fwd'|'bwd', 'file:line') by op counts."""
+    where = _source_tables(hlo)
+    bodies = {m.group(1): m.group(2) for m in
+              re.finditer(r"^(%[\w.\-]+) \(.*?\n(.*?)^\}", hlo, re.S | re.M)}
+    lines = {m.group(1): m.group(0) for m in
+             re.finditer(r"^\s*(?:ROOT )?%([\w.\-]+) = .*?$", hlo, re.M)}
+    out = collections.Counter()
+    for name, us in kernel_us.items():
+        line = lines.get(name)
+        if line is None:
+            continue
+        callee = re.search(r"calls=(%[\w.\-]+)", line)
+        body = bodies.get(callee.group(1), line) if callee else line
+        ids = [where[i] for i in re.findall(r"stack_frame_id=(\d+)", body) if i in where]
+        direction = "bwd" if "transpose(" in body else "fwd"
+        for src, n in collections.Counter(ids).items():
+            out[(direction, src)] += us * n / len(ids)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("kind", choices=("arm", "point"))
+    p.add_argument("--grad", action="store_true", help="profile the gradient, not the forward")
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--top", type=int, default=25)
+    a = p.parse_args(argv)
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_cpu_enable_xprof_traceme=true").strip()
+    import jax
+
+    compiled, args = _compiled(a.kind, a.grad, a.steps)
+    jax.block_until_ready(compiled(*args))  # warm
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d, create_perfetto_trace=True):
+            jax.block_until_ready(compiled(*args))
+        trace = glob.glob(f"{d}/**/*.trace.json.gz", recursive=True)[0]
+        events = json.load(gzip.open(trace))["traceEvents"]
+    kernel_us = collections.Counter()
+    for e in events:
+        if e.get("ph") == "X":
+            kernel_us[e["name"]] += e.get("dur", 0)
+    hlo = compiled.as_text()
+    per = 1.0 / a.steps
+    print(f"### top kernels, us per step ({a.kind}, {'gradient' if a.grad else 'forward'})")
+    names = set(re.findall(r"^\s*(?:ROOT )?%([\w.\-]+) = ", hlo, re.M))
+    for k, us in [kv for kv in kernel_us.most_common() if kv[0] in names][:a.top]:
+        print(f"{us * per:9.1f}  {k}")
+    print("### top source lines, us per step")
+    for (direction, src), us in attribute(hlo, kernel_us).most_common(a.top):
+        print(f"{us * per:9.1f}  {direction} {src}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
