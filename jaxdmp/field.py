@@ -51,43 +51,43 @@ BETA_PYDMP = 20.0 / math.pi
 GAMMA_SEED = 35.0
 
 
-# atan(a) / a on a in [0, 1] as a polynomial in a^2 (Chebyshev fit, |error| < 1.3e-7 rad in
-# float32): XLA's CPU atan2 is a scalar libm call (~27 ns here), this one vectorises (~1 ns).
-_ATAN_COEFFS = (9.999999842e-01, -3.333306681e-01, 1.999248393e-01, -1.420257249e-01,
-                1.063675988e-01, -7.495454838e-02, 4.258769214e-02, -1.600506946e-02,
-                2.834071246e-03)
+# asin(t) / t on t in [0, sin(pi / 4)] as a polynomial in t^2 (Chebyshev fit, |asin error|
+# < 4e-8 rad): with unit vectors, sin(phi) and cos(phi) are known, so phi needs no division
+# (XLA's CPU atan2 is a scalar libm call, ~27 ns; an octant-reduced atan polynomial needs a
+# divide and a second one for phi / sin(phi): this form is ~25% faster per obstacle pair).
+_ASIN_COEFFS = (1.0, 0.16666892170906067, 0.07490423321723938, 0.046169232577085495,
+                0.01870657503604889, 0.06918448954820633, -0.0800391286611557,
+                0.10348153114318848)
 
 
-@jax.custom_jvp
-def _atan2_poly(y, x):
-    """atan2(y, x) for float32 by octant reduction and the polynomial above; (0, 0) -> 0."""
-    ax, ay = jnp.abs(x), jnp.abs(y)
-    hi, lo = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
-    a = lo / jnp.where(hi > 0, hi, 1.0)
-    u = a * a
-    p = jnp.asarray(_ATAN_COEFFS[-1], x.dtype)
-    for c in _ATAN_COEFFS[-2::-1]:
-        p = p * u + jnp.asarray(c, x.dtype)
-    r = a * p
-    r = jnp.where(ay > ax, jnp.asarray(np.pi / 2, x.dtype) - r, r)
-    r = jnp.where(x < 0, jnp.asarray(np.pi, x.dtype) - r, r)
-    return jnp.where(y < 0, -r, r)
+def _angle_and_ratio(sin_phi, cos_phi, has_r, valid):
+    """phi in [0, pi] from sin(phi) >= 0 and cos(phi) of unit vectors, phi / sin(phi), and
+    where the steering term is defined. has_r: sin(phi) resolvable; valid: v and a exist.
 
-
-@_atan2_poly.defjvp
-def _atan2_poly_jvp(primals, tangents):
-    (y, x), (dy, dx) = primals, tangents
-    rr = x * x + y * y
-    ok = rr > 0
-    inv = jnp.where(ok, 1.0 / jnp.where(ok, rr, 1.0), 0.0)
-    return _atan2_poly(y, x), (x * dy - y * dx) * inv
-
-
-def _atan2(y, x):
-    """atan2; the vectorising polynomial for float32, XLA's (exact) function otherwise."""
-    if x.dtype == jnp.float32:
-        return _atan2_poly(y, x)
-    return jnp.arctan2(y, x)
+    phi / sin(phi) is direct where sin(phi) is resolvable; its limit ahead (a smooth
+    function there, so the gradient stays exact); undefined (0) behind or at x.
+    float32: asin polynomials by octant (no atan2, no division ahead); float64: atan2."""
+    s = jnp.where(valid, sin_phi, 1.0)
+    c = jnp.where(valid, cos_phi, 0.0)
+    dtype = jnp.result_type(s)
+    if dtype == jnp.float32:
+        ahead = c >= s  # phi <= pi / 4: phi = asin(s), phi / s = asin(s) / s
+        behind = c <= -s  # phi >= 3 pi / 4: phi = pi - asin(s)
+        t = jnp.where(ahead | behind, s, c)  # |t| <= sin(pi / 4)
+        u = t * t
+        p = jnp.asarray(_ASIN_COEFFS[-1], dtype)
+        for k in _ASIN_COEFFS[-2::-1]:
+            p = p * u + jnp.asarray(k, dtype)
+        arc = t * p
+        phi = jnp.where(ahead, arc, jnp.where(behind, jnp.asarray(np.pi, dtype) - arc,
+                                              jnp.asarray(np.pi / 2, dtype) - arc))
+        ratio = jnp.where(ahead, p, phi / jnp.where(has_r & ~ahead, s, 1.0))
+        return phi, ratio, valid & (has_r | (ahead & (c > 0.0)))
+    phi = jnp.arctan2(s, c)
+    ahead = valid & ~has_r & (c > 0.0)
+    ratio = jnp.where(has_r & valid, phi / jnp.where(has_r, s, 1.0),
+                      jnp.where(ahead, 1.0 / jnp.where(ahead, c, 1.0), 0.0))
+    return phi, ratio, valid & (has_r | ahead)
 
 
 def _tiny(dtype) -> float:
@@ -151,19 +151,11 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask):
     rr = _dot(perp, perp)
     has_r = rr > tiny_sq
     sin_phi = jnp.where(has_r, jnp.sqrt(jnp.where(has_r, rr, 1.0)), 0.0)
-    valid = has_a & has_v
-    phi = _atan2(jnp.where(valid, sin_phi, 1.0), jnp.where(valid, cos_phi, 0.0))
-    # phi / sin(phi): direct where sin(phi) is resolvable; its limit 1 / cos(phi) ahead
-    # (a smooth function there, so the gradient stays exact); 0 behind or at x (undefined).
-    ahead = valid & ~has_r & (cos_phi > 0.0)
-    ratio = jnp.where(
-        has_r & valid, phi / jnp.where(has_r, sin_phi, 1.0),
-        jnp.where(ahead, 1.0 / jnp.where(ahead, cos_phi, 1.0), 0.0))
+    phi, ratio, keep = _angle_and_ratio(sin_phi, cos_phi, has_r, has_a & has_v)
     exponent = jnp.expand_dims(beta, -1) * phi
     if decay is not None:  # None: a concrete 0; else one exp serves both weights
         exponent = exponent + jnp.expand_dims(decay, -1) * dist
     weight = ratio * jnp.exp(-exponent)
-    keep = valid & (has_r | ahead)
     if mask is not None:
         keep = keep & mask
     weight = jnp.where(keep, weight, 0.0)

@@ -310,6 +310,45 @@ def test_float32_in_float32_out():
     assert g.dtype == jnp.float32
 
 
+def test_float32_angle_polynomial_on_the_unit_circle():
+    """float32 computes phi from sin(phi) and cos(phi) by asin polynomials (no atan2): phi and
+    phi / sin(phi) against float64 over [0, pi] (octant joins, ahead, behind included), and
+    their derivatives along the circle (d phi / d theta = 1)."""
+    from jaxdmp.field import _angle_and_ratio
+
+    theta = np.concatenate([np.linspace(0.0, np.pi - 1e-3, 20001),
+                            np.pi / 4 + np.linspace(-1e-6, 1e-6, 101),
+                            3 * np.pi / 4 + np.linspace(-1e-6, 1e-6, 101), [1e-7, 1e-4]])
+
+    def f(th):
+        s, c = jnp.sin(th), jnp.cos(th)
+        yes = jnp.ones_like(th, bool)
+        phi, ratio, keep = _angle_and_ratio(s, c, s > 1e-10, yes)
+        return phi, ratio, keep
+
+    th32 = jnp.asarray(theta, jnp.float32)
+    phi, ratio, keep = jax.jit(f)(th32)
+    assert phi.dtype == jnp.float32 and bool(np.all(keep))
+    # The reference is exact for the float32 inputs the function sees (their rounding is
+    # not its error): atan2 and phi / sin in float64 of the same sin and cos values.
+    s32, c32 = (np.asarray(g(th32), np.float64) for g in (jnp.sin, jnp.cos))
+    want_phi = np.arctan2(s32, c32)
+    np.testing.assert_allclose(phi, want_phi, atol=2.5e-7)
+    np.testing.assert_allclose(ratio, np.where(s32 > 0, want_phi / np.where(s32 > 0, s32, 1), 1),
+                               rtol=5e-7)
+    theta = np.asarray(th32, np.float64)
+    dphi, dratio = (jax.jit(jax.vmap(jax.grad(lambda t, i=i: f(t)[i])))(
+        jnp.asarray(theta, jnp.float32)) for i in (0, 1))
+    np.testing.assert_allclose(dphi, 1.0, atol=2e-5)
+    st = np.sin(np.where(theta > 0, theta, 1.0))
+    want = np.where(theta > 0, (st - theta * np.cos(theta)) / st ** 2, 0.0)  # d(theta / sin)
+    np.testing.assert_allclose(dratio, want, rtol=1e-4, atol=2e-5)
+    # Exactly ahead: ratio 1, kept; exactly behind: not kept (undefined direction).
+    z = jnp.zeros(2, jnp.float32)
+    _, r0, k0 = _angle_and_ratio(z, jnp.asarray([1.0, -1.0], jnp.float32), z > 0, z == 0)
+    assert float(r0[0]) == 1.0 and bool(k0[0]) and not bool(k0[1])
+
+
 def test_usable_inside_jit_vmap_grad():
     rng = np.random.default_rng(10)
     x, v, obs = random_configs(rng, 5, 2)
