@@ -228,7 +228,7 @@ def point_rollouts(n_points, steps, n_obs, quick):
         cfg = jaxdmp.ControlConfig()
         comp, compile_s = _aot(_rollout_jit, None, dmp, g, sc, steps, dt, cfg, None, None)
         t = _run(lambda comp=comp, sc=sc: comp(None, dmp, g, sc, dt, None, None),
-                 2 if n > 1 else 20, 60.0)
+                 5 if n > 1 else 20, 60.0)
         best = float(np.min(t))
         tr = comp(None, dmp, g, sc, dt, None, None)
         rows.append({"impl": "jaxdmp.rollout (point, jit)",
