@@ -460,7 +460,8 @@ def _take_static(x, index, axis: int):
 
 
 def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=False):
-    """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`.
+    """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`
+    (or given as a 3-tuple of (..., K) component arrays).
 
     poses: (..., F, 4, 4) world poses from `_fk`. Column j is [z_j x (p - o_j); z_j] for a
     rotary joint, [z_j; 0] for a prismatic one, zero for joints that do not move the frame.
