@@ -336,13 +336,14 @@ def _run_setting(setting: str, quick: bool) -> dict:
     if quick:
         cmd.append("--quick")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    stderr = ""
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, cwd=root)
+        stderr = proc.stderr
         line = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1]
         return {"setting": setting, **json.loads(line)}
     except (subprocess.SubprocessError, IndexError, json.JSONDecodeError) as err:
-        tail = proc.stderr[-2000:] if "proc" in locals() else ""
-        return {"setting": setting, "error": f"{err!r}: {tail}"}
+        return {"setting": setting, "error": f"{err!r}: {stderr[-2000:]}"}
 
 
 def main(quick: bool = False) -> dict:

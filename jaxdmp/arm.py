@@ -292,20 +292,28 @@ def _arm_link_poses(arm: Arm, q, base):
     return _take_static(poses, arm.link_frames, axis=-3)
 
 
-def _arm_kinematics(arm: Arm, q, base) -> ArmKinematics:
+def _arm_frames(arm: Arm, q, base, link_jacobians: bool = True):
+    """(all frame poses (..., F, 4, 4), ArmKinematics); link_jacobians False leaves them None
+    (the controller builds point Jacobians from the poses instead)."""
     dtype = q.dtype
     poses = _fk(arm.chain, q, _base(arm, base, dtype))  # (..., F, 4, 4)
     link_poses = _take_static(poses, arm.link_frames, axis=-3)
-    link_jac = _jacobians(arm.chain, poses, arm.link_frames, link_poses[..., :3, 3])
+    link_jac = (_jacobians(arm.chain, poses, arm.link_frames, link_poses[..., :3, 3])
+                if link_jacobians else None)
     ee_pose = _compose(poses[..., arm.ee_frame, :, :], arm.tool.astype(dtype))
     ee_jac = _jacobians(arm.chain, poses, (arm.ee_frame,), ee_pose[..., None, :3, 3])[..., 0, :, :]
     caps = _world_capsules(arm.local_capsules, link_poses)
-    return ArmKinematics(link_poses, link_jac, caps, ee_pose, ee_jac)
+    return poses, ArmKinematics(link_poses, link_jac, caps, ee_pose, ee_jac)
+
+
+def _arm_kinematics(arm: Arm, q, base) -> ArmKinematics:
+    return _arm_frames(arm, q, base)[1]
 
 
 def _controller_kinematics(arm, q, base):
     """What the whole-arm controller needs: (ArmKinematics, point_jacobians) with
-    point_jacobians(points (..., L, 3) on the links) -> (..., L, 3, dof) linear Jacobians.
+    point_jacobians(points on the links, (..., L, 3) or a 3-tuple of (..., L)) ->
+    (..., L, 3, dof) linear Jacobians.
 
     For an `Arm` the link Jacobians are not built (link_jacobians is None): the point
     Jacobians come straight from the joint axes (z_j x (p - o_j)), cheaper than building the
@@ -317,13 +325,7 @@ def _controller_kinematics(arm, q, base):
         stacked = lambda p: jnp.stack(p, -1) if isinstance(p, tuple) else p  # noqa: E731
         return kin, lambda points: _shifted_jacobian(jv, jw, stacked(points) - origin)
     q, base = _prepare_arm(arm, q, base)
-    dtype = q.dtype
-    poses = _fk(arm.chain, q, _base(arm, base, dtype))
-    link_poses = _take_static(poses, arm.link_frames, axis=-3)
-    ee_pose = _compose(poses[..., arm.ee_frame, :, :], arm.tool.astype(dtype))
-    ee_jac = _jacobians(arm.chain, poses, (arm.ee_frame,), ee_pose[..., None, :3, 3])[..., 0, :, :]
-    caps = _world_capsules(arm.local_capsules, link_poses)
-    kin = ArmKinematics(link_poses, None, caps, ee_pose, ee_jac)
+    poses, kin = _arm_frames(arm, q, base, link_jacobians=False)
     return kin, lambda points: _jacobians(arm.chain, poses, arm.link_frames, points,
                                           linear_only=True)
 

@@ -383,6 +383,13 @@ def _inverse_length_sq(d):
     return jnp.where(deg, 0.0, 1.0 / jnp.where(deg, 1.0, dd))
 
 
+def _off_axis(w, d, inv_dd):
+    """w = points - axis starts (3-tuples), axes d, inv_dd = 1 / (d.d) (0: a zero axis) ->
+    (t in [0, 1] of the closest axis point, the offset w - t d from it to the points)."""
+    t = jnp.clip(_dot(w, d) * inv_dd, 0.0, 1.0)
+    return t, tuple(w[i] - t * d[i] for i in range(3))
+
+
 def _point_axis(x, a, d, inv_dd=None):
     """Projection of points x (3-tuple of (...)) onto capsule axes a + t d, t in [0, 1]
     (3-tuples of (..., O)). Returns (axis points, gap = x - axis point, |gap|^2,
@@ -391,10 +398,7 @@ def _point_axis(x, a, d, inv_dd=None):
     (a static world computes it once, outside the time loop)."""
     tiny_sq = _tiny_length(jnp.result_type(x[0])) ** 2
     w = tuple(x[i][..., None] - a[i] for i in range(3))
-    if inv_dd is None:
-        inv_dd = _inverse_length_sq(d)
-    t = jnp.clip(_dot(w, d) * inv_dd, 0.0, 1.0)
-    gap = tuple(w[i] - t * d[i] for i in range(3))  # axis point -> x
+    t, gap = _off_axis(w, d, _inverse_length_sq(d) if inv_dd is None else inv_dd)
     gg = _dot(gap, gap)
     ok = gg > tiny_sq
     inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, gg, 1.0)), 0.0)
@@ -491,8 +495,7 @@ def _sphere_separation_components(p1, q1, r1, c, r2):
     eps = jnp.finfo(dtype).eps
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     w = tuple(c[i] - p1[i] for i in range(3))
-    s = jnp.clip(_dot(w, d1) * _inverse_length_sq(d1), 0.0, 1.0)
-    diff = tuple(w[i] - s * d1[i] for i in range(3))  # axis point of x -> centre
+    s, diff = _off_axis(w, d1, _inverse_length_sq(d1))  # diff: axis point of x -> centre
     floor_sq = jnp.maximum((64.0 * eps * (_max_abs(p1) + _max_abs(c) + _max_abs(d1))) ** 2,
                            tiny_sq)
     zero = jnp.zeros_like(s)
@@ -517,9 +520,7 @@ def _nearest_spheres(x: Capsule, y: Capsule, mask):
     p = tuple(v[..., :, None] for v in _split(x.a))  # (..., N, 1)
     d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
     c = tuple(v[..., None, :] for v in _split(y.a))  # (..., 1, M)
-    w = tuple(c[i] - p[i] for i in range(3))
-    t = jnp.clip(_dot(w, d) * _inverse_length_sq(d), 0.0, 1.0)
-    g = tuple(w[i] - t * d[i] for i in range(3))
+    _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, _inverse_length_sq(d))
     # x's radius is the same for every candidate of a row: left out of the comparison.
     d_all = sg(jnp.sqrt(_dot(g, g)) - y.radius[..., None, :])
     if mask is not None:

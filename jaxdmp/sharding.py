@@ -43,8 +43,8 @@ from jax.sharding import PartitionSpec as P
 from jaxdmp import _checks
 from jaxdmp.control import ControlConfig, Gains
 from jaxdmp.dmp import DMP
-from jaxdmp.geometry import Capsule, as_capsule
-from jaxdmp.monitor import Obstacles
+from jaxdmp.geometry import Capsule
+from jaxdmp.monitor import Obstacles, _check_obstacles
 from jaxdmp.rollout import Scenario, Trajectory, _check_call, rollout
 
 __all__ = [
@@ -109,7 +109,7 @@ def cpu_devices(n: int | None = None) -> int:
         raise ValueError(f"n: expected a positive int, got {n!r}")
     n = int(n)
     if _checks.backend_started():
-        have = jax.local_device_count("cpu") if jax.devices("cpu") else 0
+        have = len(jax.devices("cpu"))
         if have != n:
             raise RuntimeError(
                 f"cpu_devices({n}) must run before the first JAX computation of the process "
@@ -118,7 +118,6 @@ def cpu_devices(n: int | None = None) -> int:
         return n
     jax.config.update("jax_num_cpu_devices", n)
     return n
-
 
 
 def scenario_mesh(devices=None) -> Mesh:
@@ -384,7 +383,7 @@ def sharded_rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: 
             raise ValueError(f"obstacle_traj: expected Obstacles with a leading axis of {steps}")
         if all(not _checks.is_concrete(x) or not isinstance(x, jax.Array)
                or x.is_fully_addressable for x in jax.tree.leaves(obstacle_traj)):
-            as_capsule(obstacle_traj.capsules, "obstacle_traj")
+            _check_obstacles(obstacle_traj, "obstacle_traj")
     dmp, gains, scenario = shard_scenarios((dmp, gains, scenario), mesh, batch)
     goal_traj = shard_scenarios(goal_traj, mesh, batch, axis=1)
     obstacle_traj = shard_scenarios(obstacle_traj, mesh, batch, axis=1)
