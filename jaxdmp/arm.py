@@ -34,6 +34,7 @@ from jaxdmp.kinematics import (
     _fk,
     _float_dtype,
     _jacobians,
+    _lincomb,
     _take_static,
     call_bound,
     prepare,
@@ -292,42 +293,92 @@ def _arm_link_poses(arm: Arm, q, base):
     return _take_static(poses, arm.link_frames, axis=-3)
 
 
-def _arm_frames(arm: Arm, q, base, link_jacobians: bool = True):
-    """(all frame poses (..., F, 4, 4), ArmKinematics); link_jacobians False leaves them None
-    (the controller builds point Jacobians from the poses instead)."""
+def _arm_kinematics(arm: Arm, q, base) -> ArmKinematics:
     dtype = q.dtype
     poses = _fk(arm.chain, q, _base(arm, base, dtype))  # (..., F, 4, 4)
     link_poses = _take_static(poses, arm.link_frames, axis=-3)
-    link_jac = (_jacobians(arm.chain, poses, arm.link_frames, link_poses[..., :3, 3])
-                if link_jacobians else None)
+    link_jac = _jacobians(arm.chain, poses, arm.link_frames, link_poses[..., :3, 3])
     ee_pose = _compose(poses[..., arm.ee_frame, :, :], arm.tool.astype(dtype))
     ee_jac = _jacobians(arm.chain, poses, (arm.ee_frame,), ee_pose[..., None, :3, 3])[..., 0, :, :]
     caps = _world_capsules(arm.local_capsules, link_poses)
-    return poses, ArmKinematics(link_poses, link_jac, caps, ee_pose, ee_jac)
+    return ArmKinematics(link_poses, link_jac, caps, ee_pose, ee_jac)
 
 
-def _arm_kinematics(arm: Arm, q, base) -> ArmKinematics:
-    return _arm_frames(arm, q, base)[1]
+class ControlKinematics(NamedTuple):
+    """What the controller needs from an arm at configurations q (...), as component arrays
+    (3-tuples of (...)-shaped arrays, x, y, z): the controller's step differentiates through
+    them, and slices of stacked (..., 3) or (..., 4, 4) arrays would each become a pad of the
+    whole array in the backward pass (slow on XLA:CPU; see `kinematics._pose_components`).
+
+    Attributes:
+        x: end-effector (tool) point, 3-tuple of (...), m.
+        ee_jacobian: (..., 3, dof) its linear Jacobian.
+        a, b: link capsule endpoints, 3-tuples of (..., L), m.
+        radius: (..., L) link capsule radii, m.
+        point_jacobians: points on the links ((..., L, 3) or a 3-tuple of (..., L)) ->
+            (..., L, 3, dof) linear Jacobians.
+    """
+
+    x: tuple
+    ee_jacobian: jax.Array
+    a: tuple
+    b: tuple
+    radius: jax.Array
+    point_jacobians: Callable
+
+    @property
+    def capsules(self) -> Capsule:
+        """The link capsules (..., L) as a Capsule."""
+        return Capsule(jnp.stack(self.a, axis=-1), jnp.stack(self.b, axis=-1), self.radius)
 
 
-def _controller_kinematics(arm, q, base):
-    """What the whole-arm controller needs: (ArmKinematics, point_jacobians) with
-    point_jacobians(points on the links, (..., L, 3) or a 3-tuple of (..., L)) ->
-    (..., L, 3, dof) linear Jacobians.
+def _affine(rows, coeffs):
+    """A pose's row (4 arrays) applied to a point (3 coefficients): rows[3] + sum_m
+    rows[m] coeffs[m], concrete zero terms skipped (`kinematics._lincomb`)."""
+    return rows[3] + _lincomb(rows[:3], coeffs)
 
-    For an `Arm` the link Jacobians are not built (link_jacobians is None): the point
-    Jacobians come straight from the joint axes (z_j x (p - o_j)), cheaper than building the
-    6-row link Jacobians and shifting them. Other arms: shifted link Jacobians."""
+
+def _concrete_or_array(x, dtype):
+    return np.asarray(x, dtype) if _checks.is_concrete(x) else jnp.asarray(x, dtype)
+
+
+def _controller_kinematics(arm, q, base) -> ControlKinematics:
+    """`ControlKinematics` of any arm at q (..., dof), base None or (..., 4, 4).
+
+    For an `Arm`: the FK on components (`_fk(..., components=True)`), the capsules and the
+    end-effector point built from them, point Jacobians straight from the joint axes
+    (z_j x (p - o_j); no link Jacobians). Other arms: their `kinematics`, split, and shifted
+    link Jacobians."""
     if not isinstance(arm, Arm):
         kin = arm.kinematics(q, base)
         jv, jw = kin.link_jacobians[..., :3, :], kin.link_jacobians[..., 3:, :]
         origin = kin.link_poses[..., :3, 3]
         stacked = lambda p: jnp.stack(p, -1) if isinstance(p, tuple) else p  # noqa: E731
-        return kin, lambda points: _shifted_jacobian(jv, jw, stacked(points) - origin)
+        split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
+        return ControlKinematics(
+            split(kin.ee_pose[..., :3, 3]), kin.ee_jacobian[..., :3, :], split(kin.capsules.a),
+            split(kin.capsules.b), kin.capsules.radius,
+            lambda points: _shifted_jacobian(jv, jw, stacked(points) - origin))
     q, base = _prepare_arm(arm, q, base)
-    poses, kin = _arm_frames(arm, q, base, link_jacobians=False)
-    return kin, lambda points: _jacobians(arm.chain, poses, arm.link_frames, points,
-                                          linear_only=True)
+    dtype = q.dtype
+    comps = _fk(arm.chain, q, _base(arm, base, dtype), components=True)  # [f][row][col]
+    tool = _concrete_or_array(arm.tool, dtype)
+    ee = comps[arm.ee_frame]
+    if isinstance(tool, np.ndarray) and tool[3, 3] == 1:
+        x = tuple(_affine(ee[i], [tool[m, 3] for m in range(3)]) for i in range(3))
+    else:
+        x = tuple(sum(ee[i][m] * tool[m, 3] for m in range(4)) for i in range(3))
+    ee_jac = _jacobians(arm.chain, comps, (arm.ee_frame,), tuple(v[..., None] for v in x),
+                        linear_only=True)[..., 0, :, :]
+    local = _cast_capsule(arm.local_capsules, dtype)
+    la, lb = (_concrete_or_array(v, dtype) for v in (local.a, local.b))
+    ends = [tuple(jnp.stack([_affine(comps[f][i], [e[k, m] for m in range(3)])
+                             for k, f in enumerate(arm.link_frames)], axis=-1)
+                  for i in range(3)) for e in (la, lb)]
+    radius = jnp.broadcast_to(local.radius, ends[0][0].shape)
+    return ControlKinematics(
+        x, ee_jac, ends[0], ends[1], radius,
+        lambda points: _jacobians(arm.chain, comps, arm.link_frames, points, linear_only=True))
 
 
 _arm_kinematics_jit = jax.jit(_arm_kinematics)

@@ -323,15 +323,15 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     Returns:
         (new ArmState, StepRecord).
     """
-    kin, point_jacobians = _controller_kinematics(arm, state.q, base)
-    dtype = kin.ee_pose.dtype
-    x = kin.ee_pose[..., :3, 3]
+    kin = _controller_kinematics(arm, state.q, base)  # component arrays, see its docstring
+    dtype = kin.radius.dtype
+    x = jnp.stack(kin.x, axis=-1)
     caps, mask = _obstacles_for_arms(obs, kin.capsules, config.other_arms)
     ga = jax.tree.map(lambda v: jnp.asarray(v, dtype)[..., None], g)  # per arm of a scene
 
     # End effector: steering from the closest point of every obstacle (volumetric obstacles).
     split = lambda u: tuple(u[..., i] for i in range(3))  # noqa: E731
-    field, ee_dist = _field_components(split(x), split(state.v),
+    field, ee_dist = _field_components(kin.x, split(state.v),
                                        _components(Obstacles(caps, mask), dtype), ga,
                                        config.ee_radius)
     field = jnp.stack(field, axis=-1)
@@ -339,16 +339,16 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
     _, vdot, _ = _acceleration(dmp, dstate, goal, x0, 0.0)
     v_des = _turn(state.v, field / tau, dt) + dt * vdot
-    jac = kin.ee_jacobian[..., :3, :]
+    jac = kin.ee_jacobian
     qdot = _dls(jac, v_des / tau, config.damping)
 
     # Every link against its nearest obstacle: the clearance, and the whole-arm avoidance.
     # Spheres alone (no other arms' links among the obstacles): point-segment kernels.
-    spheres = obs.spheres and not (config.other_arms and kin.capsules.radius.shape[-2] > 1)
-    _, valid, (d, c, _, normal) = _nearest_components(kin.capsules, caps, mask[..., None, :],
-                                                      spheres)  # (..., A, L) components
+    spheres = obs.spheres and not (config.other_arms and kin.radius.shape[-2] > 1)
+    _, valid, (d, c, _, normal) = _nearest_components(
+        kin.capsules, caps, mask[..., None, :], spheres, (kin.a, kin.b))  # (..., A, L) each
     if config.whole_arm:
-        jc = point_jacobians(c)  # point Jacobian of c on its link, (..., A, L, 3, dof)
+        jc = kin.point_jacobians(c)  # point Jacobian of c on its link, (..., A, L, 3, dof)
         margin, rep = ga.margin[..., None], ga.repulsion[..., None]
         push = rep * _ramp((margin - d) / margin) * valid
         # Away from the obstacle, m/s. Per component, as everything from the nearest

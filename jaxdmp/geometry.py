@@ -438,18 +438,26 @@ def _nearest(x: Capsule, y: Capsule, mask, spheres: bool = False) -> Nearest:
     return Nearest(index, _stacked(sep), valid)
 
 
-def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False):
+def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_parts=None):
     """`_nearest` with the winners' separations left as component arrays: (index, valid,
     (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple)).
 
     `spheres` (static): every capsule of y is a sphere (a == b; `Obstacles.spheres`), so the
-    point-segment kernels serve (the caller guarantees it; y.b is not read)."""
+    point-segment kernels serve (the caller guarantees it; y.b is not read).
+    `x_parts`: None, or x's endpoints (a, b) as 3-tuples of component arrays, which the
+    exact separations then read (x is still read by the selection, without derivatives):
+    a caller that differentiates through x gets its cotangents as components (no pads)."""
     if spheres:
-        return _nearest_spheres(x, y, mask)
+        return _nearest_spheres(x, y, mask, x_parts)
     index, valid, win = _nearest_candidates(x, y, mask)
     lead, n_x = index.shape[:-1], x.radius.shape[-1]
-    xp = jnp.broadcast_to(_packed(x), (*lead, n_x, 7))
-    d, px, py, n = _separation_components(*_unpacked(xp), *_unpacked(win))
+    if x_parts is None:
+        xp = _unpacked(jnp.broadcast_to(_packed(x), (*lead, n_x, 7)))
+    else:
+        shape = (*lead, n_x)
+        xp = (*(tuple(jnp.broadcast_to(v, shape) for v in e) for e in x_parts),
+              jnp.broadcast_to(x.radius, shape))
+    d, px, py, n = _separation_components(*xp, *_unpacked(win))
     d = jnp.where(valid, d, jnp.asarray(NO_CONTACT, d.dtype))
     return index, valid, (d, px, py, n)
 
@@ -511,7 +519,7 @@ def _sphere_separation_components(p1, q1, r1, c, r2):
     return distance, px, py, normal
 
 
-def _nearest_spheres(x: Capsule, y: Capsule, mask):
+def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None):
     """`_nearest_components` for spheres y (..., M): the nearest by point-segment distances
     (~4x cheaper than the segment-segment kernel), the winners picked by a one-hot product
     (one small dot kernel; a gather here cost more than the whole selection), and their
@@ -530,7 +538,7 @@ def _nearest_spheres(x: Capsule, y: Capsule, mask):
     rows = jnp.concatenate([y.a, y.radius[..., None]], axis=-1)  # (..., M, 4)
     pick = (index[..., None] == jnp.arange(rows.shape[-2], dtype=index.dtype)).astype(rows.dtype)
     win = jnp.einsum("...nm,...mk->...nk", pick, rows)  # exact: one 1 and zeros per row
-    p1, q1 = _split(x.a), _split(x.b)
+    p1, q1 = (_split(x.a), _split(x.b)) if x_parts is None else x_parts
     shape = jnp.broadcast_shapes(x.radius.shape, index.shape)
     p1, q1 = (tuple(jnp.broadcast_to(v, shape) for v in e) for e in (p1, q1))
     dist, px, py, n = _sphere_separation_components(

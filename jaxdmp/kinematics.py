@@ -294,8 +294,11 @@ def _joint_values(chain: Chain, q):
     return c, s, jnp.stack(disp)
 
 
-def _fk(chain: Chain, q, base, out=None):
+def _fk(chain: Chain, q, base, out=None, components: bool = False):
     """q (..., dof), base None or (..., 4, 4) -> (..., F, 4, 4) world poses.
+
+    `components` (static): return the poses' top three rows as nested lists [f][row][col]
+    of (...) arrays instead (see `_pose_components`), with derivatives on the components.
 
     `out`, an array of the result's shape and dtype or None, is the buffer the loop writes
     into (every slot is written before it is read, so its values do not matter): donated by
@@ -319,23 +322,25 @@ def _fk(chain: Chain, q, base, out=None):
 
     @jax.custom_jvp
     def fk(q, base, out, m):
-        return _fk_loop(with_model(m), q, base, out)
+        poses = _fk_loop(with_model(m), q, base, out)
+        return _pose_components(poses) if components else poses
 
     def rule(primals, tangents):
         if not all(isinstance(t, jax.custom_derivatives.SymbolicZero) for t in tangents[3]):
             raise NotImplementedError("forward_kinematics: derivatives with respect to the "
                                       "chain's origins or axes are not supported")
-        return _fk_jvp(with_model(primals[3]), primals[:3], tangents[:3])
+        return _fk_jvp(with_model(primals[3]), primals[:3], tangents[:3], components)
 
     fk.defjvp(rule, symbolic_zeros=True)
     return fk(q, base, out, model)
 
 
-def _fk_jvp(chain: Chain, primals, tangents):
+def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
     """JVP of the FK: joint j (world axis z through o, from its frame's pose) moves every
     frame below it by the twist dq_j [[z]x, o x z; 0, 0] (rotary) or [[0, z]; 0, 0]
     (prismatic): dT_f = Omega_f T_f with Omega_f the sum of the twists of the joints above f.
-    A tangent of the base pose B adds dB P_f, with P_f the poses relative to the base."""
+    A tangent of the base pose B adds dB P_f, with P_f the poses relative to the base.
+    `components`: primals and tangents as `_pose_components` lists (see `_fk`)."""
     q, base, out = primals
     dq, dbase, _ = tangents
     zero = jax.custom_derivatives.SymbolicZero
@@ -344,8 +349,13 @@ def _fk_jvp(chain: Chain, primals, tangents):
         poses = sum(base[..., None, :, m, None] * rel[..., None, m, :] for m in range(4))
     else:
         rel, poses = None, _fk_loop(chain, q, base, out)
+    if components and rel is not None:  # a moving base: the stacked rule, then split
+        poses, d_poses = _fk_jvp(chain, primals, tangents)
+        return _pose_components(poses), _pose_components(d_poses)
     dtype = poses.dtype
-    d_poses = jnp.zeros_like(poses)
+    comps = _pose_components(poses)
+    d_comps = [[[jnp.zeros_like(v) for v in row] for row in frame] for frame in comps]
+    d_poses = None if components else jnp.zeros_like(poses)
     movable = [f for f in range(chain.n_frames) if chain.q_index[f] >= 0]
     if movable and not isinstance(dq, zero):
         # On (...)-shaped components throughout: a broadcast of dq_j (or of a twist's
@@ -354,11 +364,11 @@ def _fk_jvp(chain: Chain, primals, tangents):
         # arms); products of components transpose to fused multiply-adds.
         dq = jnp.broadcast_to(dq, (*poses.shape[:-3], chain.dof))
         axes = np.asarray(chain.axes) if _checks.is_concrete(chain.axes) else chain.axes
-        p = lambda f, r, c: poses[..., f, r, c]  # noqa: E731
+        p = lambda f, r, c: comps[f][r][c]  # noqa: E731
         w, u = [], []  # per joint: angular and linear parts of dq_j times its twist
         for f in movable:
             dqj = dq[..., chain.q_index[f]]
-            z = [sum(p(f, i, k) * jnp.asarray(axes[f, k], dtype) for k in range(3))
+            z = [_lincomb([p(f, i, k) for k in range(3)], axes[f].astype(dtype))
                  for i in range(3)]
             if chain.joint_types[f] in _ROTARY:
                 o = [p(f, i, 3) for i in range(3)]
@@ -369,33 +379,61 @@ def _fk_jvp(chain: Chain, primals, tangents):
                 w.append(None)
                 u.append([dqj * z[i] for i in range(3)])
         moved = _ancestor_mask(chain, range(chain.n_frames))  # (F, dof)
-        frames = []
         for f in range(chain.n_frames):
             joints = [i for i, g in enumerate(movable) if moved[f, chain.q_index[g]]]
             ws = [w[i] for i in joints if w[i] is not None]
             us = [u[i] for i in joints]
             if not us:
-                frames.append(jnp.zeros_like(poses[..., f, :3, :]))
                 continue
             uf = [sum(v[i] for v in us) for i in range(3)]
             wf = [sum(v[i] for v in ws) for i in range(3)] if ws else None
-            rows = []
             for i in range(3):  # row i of Omega_f T_f: (w x column) for each column, + u
-                cols = []
                 for c in range(4):
                     e = (wf[(i + 1) % 3] * p(f, (i + 2) % 3, c)
                          - wf[(i + 2) % 3] * p(f, (i + 1) % 3, c)) if wf else None
                     if c == 3:
                         e = uf[i] if e is None else e + uf[i]
-                    cols.append(jnp.zeros_like(uf[i]) if e is None else e)
-                rows.append(jnp.stack(cols, axis=-1))
-            frames.append(jnp.stack(rows, axis=-2))
-        twist = jnp.stack(frames, axis=-3)  # (..., F, 3, 4)
+                    if e is not None:
+                        d_comps[f][i][c] = e
+    if components:
+        return comps, d_comps
+    if movable and not isinstance(dq, zero):
+        twist = jnp.stack([jnp.stack([jnp.stack(row, axis=-1) for row in frame], axis=-2)
+                           for frame in d_comps], axis=-3)  # (..., F, 3, 4)
         d_poses = jnp.concatenate([twist, jnp.zeros_like(poses[..., 3:, :])], axis=-2)
     if rel is not None:
         d_poses = d_poses + sum(dbase[..., None, :, m, None] * rel[..., None, m, :]
                                 for m in range(4))
     return poses, d_poses
+
+
+def _lincomb(values, coeffs):
+    """sum_k values[k] * coeffs[k] for arrays and scalar coefficients. Concrete zero
+    coefficients are skipped and unit ones not multiplied: XLA does not fold x * 0 (the
+    Gen3's joint axes are all z, so two of every three terms vanish)."""
+    out = None
+    for v, c in zip(values, coeffs):
+        if isinstance(c, (int, float, np.number)):
+            if c == 0:
+                continue
+            term = v if c == 1 else v * c
+        else:
+            term = v * c
+        out = term if out is None else out + term
+    return jnp.zeros_like(values[0]) if out is None else out
+
+
+def _pose_components(poses):
+    """(..., F, 4, 4) poses -> nested lists [f][row][col], rows 0-2 (the last row is
+    constant), of (...) arrays.
+
+    The controller works on these: each slice of a stacked array that reverse mode
+    differentiates becomes, in the backward pass, a pad of the cotangent to the whole array,
+    and XLA:CPU sums dozens of such pads in one kernel that reads every one of them per
+    element (a fifth of a controller step's gradient). Cotangents of components are summed
+    by fused adds instead."""
+    return [[[poses[..., f, r, c] for c in range(4)] for r in range(3)]
+            for f in range(poses.shape[-3])]
 
 
 def _fk_loop(chain: Chain, q, base, out=None):
@@ -463,8 +501,9 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
     """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`
     (or given as a 3-tuple of (..., K) component arrays).
 
-    poses: (..., F, 4, 4) world poses from `_fk`. Column j is [z_j x (p - o_j); z_j] for a
-    rotary joint, [z_j; 0] for a prismatic one, zero for joints that do not move the frame.
+    poses: (..., F, 4, 4) world poses from `_fk`, or their `_pose_components` (what the
+    controller passes). Column j is [z_j x (p - o_j); z_j] for a rotary joint, [z_j; 0] for a
+    prismatic one, zero for joints that do not move the frame.
     `linear_only`: the linear rows alone, (..., K, 3, dof) (point Jacobians).
 
     Built point by point on (..., dof) components: the joint axes z_j and origins o_j are
@@ -473,17 +512,23 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
     largest cost of a controller step's gradient); K explicit terms sum by fused adds.
     """
     movable = np.asarray([f for f in range(chain.n_frames) if chain.q_index[f] >= 0], int)
-    dtype = poses.dtype
+    comps = poses if isinstance(poses, list) else None
+    dtype = comps[0][0][0].dtype if comps else poses.dtype
     n_rows = 3 if linear_only else 6
     if movable.size == 0:
-        return jnp.zeros((*points.shape[:-1], n_rows, 0), dtype)
-    joint_poses = _take_static(poses, movable, axis=-3)  # (..., dof, 4, 4)
-    axes = np.asarray(chain.axes)[movable] if _checks.is_concrete(chain.axes) else \
-        chain.axes[movable]
-    axes = axes.astype(dtype)  # (dof, 3)
+        lead = points[0].shape if isinstance(points, tuple) else points.shape[:-1]
+        return jnp.zeros((*lead, n_rows, 0), dtype)
+    axes = np.asarray(chain.axes) if _checks.is_concrete(chain.axes) else chain.axes
+    axes = axes.astype(dtype)  # (F, 3)
     # Written out (no reduce over an axis of 3: XLA:CPU makes that a library call).
-    z = [sum(joint_poses[..., i, k] * axes[:, k] for k in range(3)) for i in range(3)]
-    origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
+    if comps:  # stacked over the joints: a stack's transpose is slices (fused)
+        z = [jnp.stack([_lincomb(comps[f][i][:3], axes[f]) for f in movable], axis=-1)
+             for i in range(3)]
+        origin = [jnp.stack([comps[f][i][3] for f in movable], axis=-1) for i in range(3)]
+    else:
+        joint_poses = _take_static(poses, movable, axis=-3)  # (..., dof, 4, 4)
+        z = [sum(joint_poses[..., i, k] * axes[movable, k] for k in range(3)) for i in range(3)]
+        origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
     rotary = np.asarray([chain.joint_types[f] in _ROTARY for f in movable])
     mask = _ancestor_mask(chain, frames)  # (K, dof) static
     per_point = []

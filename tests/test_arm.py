@@ -146,13 +146,22 @@ def test_controller_point_jacobians_match_autodiff(gen3, functional):
 
     points = jax.vmap(world)(q)
     expected = jax.vmap(jax.jacfwd(world))(q)  # (2, L, 3, 7)
-    for model in (gen3, functional):
-        kin_, point_jacobians = arm_mod._controller_kinematics(model, q, base)
-        np.testing.assert_allclose(kin_.ee_jacobian, model.kinematics(q, base).ee_jacobian,
-                                   atol=1e-12)
-        np.testing.assert_allclose(point_jacobians(points), expected, atol=1e-12)
+    tooled = jaxdmp.kinova_gen3_arm(tool=[0.01, -0.02, 0.12])  # the tool point path
+    traced_tool = jax.jit(lambda a: arm_mod._controller_kinematics(a, q, base).x)(tooled)
+    np.testing.assert_allclose(jnp.stack(traced_tool, -1),
+                               tooled.kinematics(q, base).ee_pose[..., :3, 3], atol=1e-12)
+    for model in (gen3, functional, tooled):
+        ck = arm_mod._controller_kinematics(model, q, base)
+        full = model.kinematics(q, base)  # checked against pytorch-kinematics elsewhere
+        np.testing.assert_allclose(ck.ee_jacobian, full.ee_jacobian[..., :3, :], atol=1e-12)
+        np.testing.assert_allclose(jnp.stack(ck.x, -1), full.ee_pose[..., :3, 3], atol=1e-12)
+        for name in ("a", "b"):
+            np.testing.assert_allclose(jnp.stack(getattr(ck, name), -1),
+                                       getattr(full.capsules, name), atol=1e-12)
+        np.testing.assert_allclose(ck.radius, full.capsules.radius, atol=0)
+        np.testing.assert_allclose(ck.point_jacobians(points), expected, atol=1e-12)
         comps = tuple(points[..., i] for i in range(3))  # component form, as the step uses
-        np.testing.assert_allclose(point_jacobians(comps), expected, atol=1e-12)
+        np.testing.assert_allclose(ck.point_jacobians(comps), expected, atol=1e-12)
 
 
 def test_functional_arm_matches_arm(gen3, functional):

@@ -282,14 +282,19 @@ def nearest_kernel(spheres):
     return lambda x, y, mask=None: _nearest_jit(x, y, mask, spheres)
 
 
+def links_and_spheres(B, N, M, p_valid, zero_link):
+    """B scenes of N random links (link `zero_link` of scene 0 of zero length) and M
+    spheres, with a random mask (each sphere valid with probability p_valid)."""
+    a1, b1, r1 = (v.reshape(B, N, *v.shape[1:]) for v in random_capsules(B * N))
+    a1[0, zero_link] = b1[0, zero_link]
+    c, _, rs = random_capsules(B * M)
+    return a1, b1, r1, c.reshape(B, M, 3), rs.reshape(B, M), RNG.random((B, M)) < p_valid
+
+
 @pytest.mark.parametrize("spheres", [True, False], ids=["sphere-kernel", "capsule-kernel"])
 def test_nearest_with_mask_against_brute_force(spheres):
     B, N, M = 3, 7, 16
-    a1, b1, r1 = (v.reshape(B, N, *v.shape[1:]) for v in random_capsules(B * N))
-    a1[0, 0] = b1[0, 0]  # a zero-length link
-    c, _, rs = random_capsules(B * M)
-    c, rs = c.reshape(B, M, 3), rs.reshape(B, M)
-    mask = RNG.random((B, M)) < 0.6
+    a1, b1, r1, c, rs, mask = links_and_spheres(B, N, M, 0.6, zero_link=0)
     mask[2] = False  # a scene with no valid obstacle
     near = nearest_kernel(spheres)(caps(a1, b1, r1), jaxdmp.sphere(c, rs), mask[:, None, :])
     for bi in range(B):
@@ -325,6 +330,47 @@ def test_nearest_gradient_flows_through_winner(spheres):
             dc[j, k] = eps
             fd = (total(jnp.asarray(c + dc)) - total(jnp.asarray(c - dc))) / (2 * eps)
             assert abs(float(fd) - float(g[j, k])) < 1e-6
+
+
+@pytest.mark.parametrize("spheres", [True, False], ids=["sphere-kernel", "capsule-kernel"])
+def test_nearest_components_from_component_endpoints(spheres):
+    """The controller's form: x's endpoints passed as component arrays (x_parts). Distances
+    and witnesses against the brute-force oracle; gradients in the endpoint components by
+    finite differences (fwd and rev, float64)."""
+    from jaxdmp.geometry import _nearest_components
+
+    B, N, M = 2, 5, 9
+    a1, b1, r1, c, rs, mask = links_and_spheres(B, N, M, 0.7, zero_link=1)
+    mask[:, 0] = True
+    obs = jaxdmp.sphere(c, rs)
+    split = lambda v: tuple(jnp.asarray(v[..., i]) for i in range(3))  # noqa: E731
+
+    def run(pa, pb):
+        x = Capsule(jnp.stack(pa, -1), jnp.stack(pb, -1), jnp.asarray(r1))
+        return _nearest_components(x, obs, jnp.asarray(mask)[:, None, :], spheres, (pa, pb))
+
+    index, valid, (d, px, py, n) = jax.jit(run)(split(a1), split(b1))
+    assert np.all(np.asarray(valid))
+    for bi in range(B):
+        for i in range(N):
+            dist = np.array([oracles.capsule_distance(a1[bi, i], b1[bi, i], r1[bi, i],
+                                                      c[bi, j], c[bi, j], rs[bi, j])
+                             for j in range(M)])
+            j = int(np.argmin(np.where(mask[bi], dist, np.inf)))
+            assert int(index[bi, i]) == j
+            assert abs(float(d[bi, i]) - dist[j]) < 1e-12
+            wx = np.array([float(v[bi, i]) for v in px])  # on x's surface, toward y
+            wy = np.array([float(v[bi, i]) for v in py])
+            assert abs(np.linalg.norm(wy - wx) - abs(dist[j])) < 1e-9
+            assert abs(np.linalg.norm(wy - c[bi, j]) - rs[bi, j]) < 1e-9
+
+    def loss(pa, pb):
+        _, _, (d, px, _, n) = run(pa, pb)
+        return jnp.sum(d) + sum(jnp.sum(v * w) for v, w in zip(px, n))
+
+    # Not at the zero-length link: its distance has only directional derivatives in b - a.
+    a1[0, 1] -= 0.1
+    check_grads(loss, (split(a1), split(b1)), order=1, modes=("fwd", "rev"), eps=1e-6)
 
 
 def sphere_corner_scenes():

@@ -315,6 +315,38 @@ def test_tree_chain_and_prismatic_joint():
                                    None)[2, 0, 3])(tree.origins)
 
 
+def test_fk_components_and_their_derivatives(chain):
+    """`_fk(..., components=True)` (the controller's FK): the stacked poses' rows 0-2 as
+    (...) arrays; its derivative rule against finite differences (fwd and rev, second order,
+    in q and in a moving base pose); point Jacobians from components against jacfwd."""
+    q = jnp.asarray(random_q(3, seed=21))
+    base = jnp.asarray(trans([0.3, -0.1, 0.2]) @ rx(0.3) @ rz(-0.5))
+    poses = np.asarray(kin._fk(chain, q, base))
+    comps = kin._fk(chain, q, base, components=True)
+    assert len(comps) == chain.n_frames and all(len(f) == 3 and len(f[0]) == 4 for f in comps)
+    got = np.stack([np.stack([np.stack(row, -1) for row in f], -2) for f in comps], -3)
+    np.testing.assert_allclose(got, poses[..., :3, :], atol=1e-14)
+
+    def flat(x, b):
+        out = kin._fk(chain, x, b, components=True)
+        return jnp.stack([v for f in out for row in f for v in row], -1)
+
+    check_grads(lambda x: flat(x, None), (q[0],), order=2, modes=("fwd", "rev"), eps=1e-5)
+    check_grads(flat, (q[0], base), order=1, modes=("fwd", "rev"), eps=1e-5)
+    # Point Jacobians from components, as the controller builds them, against jacfwd.
+    frames = (3, 5, 8)
+    local = jnp.asarray([[0.01, -0.02, 0.03], [0.0, 0.05, -0.01], [0.02, 0.0, 0.1]])
+
+    def points(x):  # (3 frames, 3)
+        t = kin._fk(chain, x, base)[np.asarray(frames)]
+        return jnp.einsum("kij,kj->ki", t[:, :3, :3], local) + t[:, :3, 3]
+
+    p = jax.vmap(points)(q)
+    jac = kin._jacobians(chain, comps, frames, tuple(p[..., i] for i in range(3)),
+                         linear_only=True)
+    np.testing.assert_allclose(jac, jax.vmap(jax.jacfwd(points))(q), atol=1e-12)
+
+
 def test_errors(chain):
     with pytest.raises(ValueError, match="last axis must have size 7"):
         jaxdmp.forward_kinematics(chain, np.zeros(6))
