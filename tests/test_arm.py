@@ -133,7 +133,9 @@ def test_point_jacobian_matches_autodiff(gen3):
 
 def test_controller_point_jacobians_match_autodiff(gen3, functional):
     """The controller's point Jacobians (from the joint axes for an Arm, from shifted link
-    Jacobians for a FunctionalArm) against jacfwd of the points fixed on their links."""
+    Jacobians for a FunctionalArm) against jacfwd of the points fixed on their links; its
+    component kinematics (tool point, EE Jacobian, capsules; with a tool offset, and with
+    the arm traced under jit) against the arm's stacked kinematics."""
     q = jnp.asarray(random_q(2, seed=5))
     base = np.eye(4)
     base[:3, 3] = [0.2, -0.1, 0.3]
