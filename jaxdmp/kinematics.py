@@ -531,10 +531,19 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
         origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
     rotary = np.asarray([chain.joint_types[f] in _ROTARY for f in movable])
     mask = _ancestor_mask(chain, frames)  # (K, dof) static
+    n_j = int(movable.size)
+    if isinstance(points, tuple):
+        # One unstack per component, and each point copied over the joints by stacking: the
+        # transposes are a stack and adds. Per-point slices broadcast over the joints would
+        # transpose to pads of reduces, which XLA:CPU fuses into the cotangent of every
+        # link's endpoints (a reduce loop per element: 13% of the rollout's gradient).
+        point = [jax.lax.unstack(points[i], axis=-1) for i in range(3)]
+        lead = jnp.broadcast_shapes(point[0][0].shape, origin[0].shape[:-1])
+        copies = lambda v: jnp.stack([jnp.broadcast_to(v, lead)] * n_j, axis=-1)  # noqa: E731
     per_point = []
     for k in range(len(frames)):
         rot, pri = mask[k] & rotary, mask[k] & ~rotary
-        lever = [(points[i][..., k, None] if isinstance(points, tuple)
+        lever = [(copies(point[i][k]) if isinstance(points, tuple)
                   else points[..., k, i, None]) - origin[i] for i in range(3)]
         rows = []
         for i in range(3):
