@@ -133,9 +133,14 @@ def arm_rollouts(n_arms, steps, n_obs, quick):
     fwd, fwd_compile = _aot(jax.jit(forward), gains, sc)
     grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
     grd, grad_compile = _aot(grad, gains.gamma, gains.beta, sc)
-    tf = _run(lambda: fwd(gains, sc), 3)
+    # Forward and gradient runs interleaved, so that both see the same machine speed (the
+    # shared machine's speed swings between minutes): the ratio is min over min.
+    tf, tg = [], []
+    for _ in range(3):
+        tf.append(_run(lambda: fwd(gains, sc), 1)[0])
+        tg.append(_run(lambda: grd(gains.gamma, gains.beta, sc), 1)[0])
+    tf, tg = np.asarray(tf), np.asarray(tg)
     tr = fwd(gains, sc)
-    tg = _run(lambda: grd(gains.gamma, gains.beta, sc), 2 if not quick else 3)
     (val, (dgamma, dbeta)) = grd(gains.gamma, gains.beta, sc)
     f_s, g_s = float(np.min(tf)), float(np.min(tg))
     clear = np.asarray(tr.clearance)
