@@ -90,6 +90,9 @@ def _angle_and_ratio(sin_phi, cos_phi, has_r, valid):
     return phi, ratio, valid & (has_r | ahead)
 
 
+_COPY_LIMIT = 32  # obstacle capacities up to this copy per-point values by stacking (see use)
+
+
 def _tiny(dtype) -> float:
     """Length (metres, or dimensionless for unit vectors) below which a vector counts as zero.
 
@@ -145,6 +148,13 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask):
     inv_speed = jnp.where(has_v, jax.lax.rsqrt(jnp.where(has_v, vv, 1.0)), 0.0)
     speed = vv * inv_speed  # |v|, exactly 0 (zero gradient) when v = 0
     u = tuple(c * inv_speed for c in vs)
+    n_o = ah[0].shape[-1]
+    if 0 < n_o <= _COPY_LIMIT:
+        # The direction copied over the obstacles by stacking, not broadcast: in reverse mode
+        # a broadcast's transpose is a reduce over the obstacles (on XLA:CPU a library call
+        # per use, ~0.1 ms each at 1024 arms), a stack's is slices and fused adds.
+        shape = jnp.broadcast_shapes(u[0].shape[:-1], ah[0].shape[:-1])
+        u = tuple(jnp.stack([jnp.broadcast_to(c[..., 0], shape)] * n_o, axis=-1) for c in u)
 
     cos_phi = _dot(ah, u)
     perp = tuple(ah[i] - cos_phi * u[i] for i in range(n))  # a_perp / |a|, length sin(phi)
