@@ -61,15 +61,18 @@ def random_configs(rng, n, n_obs, min_sin=1e-2):
 # ------------------------------------------------------------------------------- exactness
 
 
-def test_matches_rodrigues_reference_on_random_configurations():
-    rng = np.random.default_rng(0)
-    x, v, obs = random_configs(rng, 4000, 5)
-    gamma = rng.uniform(-50, 2000, 4000)
-    beta = rng.uniform(0, 10, 4000)
+@pytest.mark.parametrize("n_obs,n", [(5, 4000), (1, 500), (40, 200)])
+def test_matches_rodrigues_reference_on_random_configurations(n_obs, n):
+    """Up to 32 obstacles the kernel copies the velocity over the obstacles by stacking,
+    above it broadcasts: both against the reference."""
+    rng = np.random.default_rng(n_obs)
+    x, v, obs = random_configs(rng, n, n_obs)
+    gamma = rng.uniform(-50, 2000, n)
+    beta = rng.uniform(0, 10, n)
     got = np.asarray(steering_acceleration(x, v, obs, gamma, beta))
     ref = rodrigues_reference(x, v, obs, gamma, beta)
     scale = np.maximum(1.0, np.linalg.norm(ref, axis=-1, keepdims=True))
-    assert got.shape == (4000, 3)
+    assert got.shape == (n, 3)
     assert np.max(np.abs(got - ref) / scale) <= 1e-10
 
 
