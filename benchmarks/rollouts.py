@@ -214,6 +214,7 @@ def arm_step_breakdown(n_arms, n_obs, quick):
 
 
 def point_rollouts(n_points, steps, n_obs, quick):
+    import jax
     import jax.numpy as jnp
 
     import jaxdmp
@@ -223,8 +224,6 @@ def point_rollouts(n_points, steps, n_obs, quick):
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
     g = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, beta=jaxdmp.BETA_PYDMP, dtype=jnp.float32)
     dt = 0.001
-    import jax
-
     rows = []
     for n in (n_points, 1):
         sc, _ = point_scene(jaxdmp, n, n_obs)

@@ -31,6 +31,7 @@ from jaxdmp.kinematics import (
     _as_float,
     _check_poses,
     _check_vectors,
+    _concrete_or_array,
     _fk,
     _float_dtype,
     _jacobians,
@@ -332,16 +333,6 @@ class ControlKinematics(NamedTuple):
         return Capsule(jnp.stack(self.a, axis=-1), jnp.stack(self.b, axis=-1), self.radius)
 
 
-def _affine(rows, coeffs):
-    """A pose's row (4 arrays) applied to a point (3 coefficients): rows[3] + sum_m
-    rows[m] coeffs[m], concrete zero terms skipped (`kinematics._lincomb`)."""
-    return rows[3] + _lincomb(rows[:3], coeffs)
-
-
-def _concrete_or_array(x, dtype):
-    return np.asarray(x, dtype) if _checks.is_concrete(x) else jnp.asarray(x, dtype)
-
-
 def _controller_kinematics(arm, q, base) -> ControlKinematics:
     """`ControlKinematics` of any arm at q (..., dof), base None or (..., 4, 4).
 
@@ -364,15 +355,12 @@ def _controller_kinematics(arm, q, base) -> ControlKinematics:
     comps = _fk(arm.chain, q, _base(arm, base, dtype), components=True)  # [f][row][col]
     tool = _concrete_or_array(arm.tool, dtype)
     ee = comps[arm.ee_frame]
-    if isinstance(tool, np.ndarray) and tool[3, 3] == 1:
-        x = tuple(_affine(ee[i], [tool[m, 3] for m in range(3)]) for i in range(3))
-    else:
-        x = tuple(sum(ee[i][m] * tool[m, 3] for m in range(4)) for i in range(3))
+    x = tuple(_lincomb(ee[i], tool[:, 3]) for i in range(3))  # (T_ee tool)[:3, 3]
     ee_jac = _jacobians(arm.chain, comps, (arm.ee_frame,), tuple(v[..., None] for v in x),
                         linear_only=True)[..., 0, :, :]
     local = _cast_capsule(arm.local_capsules, dtype)
     la, lb = (_concrete_or_array(v, dtype) for v in (local.a, local.b))
-    ends = [tuple(jnp.stack([_affine(comps[f][i], [e[k, m] for m in range(3)])
+    ends = [tuple(jnp.stack([_lincomb(comps[f][i], (*e[k], 1))  # T_f applied to e[k]
                              for k, f in enumerate(arm.link_frames)], axis=-1)
                   for i in range(3)) for e in (la, lb)]
     radius = jnp.broadcast_to(local.radius, ends[0][0].shape)

@@ -363,12 +363,12 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
         # axis, and XLA:CPU runs small reduces as slow library calls (~2 ms a step at 1024
         # arms); products of components transpose to fused multiply-adds.
         dq = jnp.broadcast_to(dq, (*poses.shape[:-3], chain.dof))
-        axes = np.asarray(chain.axes) if _checks.is_concrete(chain.axes) else chain.axes
+        axes = _concrete_or_array(chain.axes, dtype)
         p = lambda f, r, c: comps[f][r][c]  # noqa: E731
         w, u = [], []  # per joint: angular and linear parts of dq_j times its twist
         for f in movable:
             dqj = dq[..., chain.q_index[f]]
-            z = [_lincomb([p(f, i, k) for k in range(3)], axes[f].astype(dtype))
+            z = [_lincomb([p(f, i, k) for k in range(3)], axes[f])
                  for i in range(3)]
             if chain.joint_types[f] in _ROTARY:
                 o = [p(f, i, 3) for i in range(3)]
@@ -405,6 +405,14 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
         d_poses = d_poses + sum(dbase[..., None, :, m, None] * rel[..., None, m, :]
                                 for m in range(4))
     return poses, d_poses
+
+
+def _concrete_or_array(x, dtype=None):
+    """x as a NumPy array when concrete (its arithmetic then folds at trace time, and
+    `_lincomb` can skip its zeros), else as the traced array."""
+    if _checks.is_concrete(x):
+        return np.asarray(x) if dtype is None else np.asarray(x, dtype)
+    return x if dtype is None else jnp.asarray(x, dtype)
 
 
 def _lincomb(values, coeffs):
@@ -515,11 +523,11 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
     comps = poses if isinstance(poses, list) else None
     dtype = comps[0][0][0].dtype if comps else poses.dtype
     n_rows = 3 if linear_only else 6
+    if not isinstance(points, tuple):
+        points = tuple(points[..., i] for i in range(3))  # (..., K) each
     if movable.size == 0:
-        lead = points[0].shape if isinstance(points, tuple) else points.shape[:-1]
-        return jnp.zeros((*lead, n_rows, 0), dtype)
-    axes = np.asarray(chain.axes) if _checks.is_concrete(chain.axes) else chain.axes
-    axes = axes.astype(dtype)  # (F, 3)
+        return jnp.zeros((*points[0].shape, n_rows, 0), dtype)
+    axes = _concrete_or_array(chain.axes, dtype)  # (F, 3)
     # Written out (no reduce over an axis of 3: XLA:CPU makes that a library call).
     if comps:  # stacked over the joints: a stack's transpose is slices (fused)
         z = [jnp.stack([_lincomb(comps[f][i][:3], axes[f]) for f in movable], axis=-1)
@@ -531,20 +539,18 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
         origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
     rotary = np.asarray([chain.joint_types[f] in _ROTARY for f in movable])
     mask = _ancestor_mask(chain, frames)  # (K, dof) static
+    # One unstack per component, and each point copied over the joints by stacking: the
+    # transposes are a stack and adds. Per-point slices broadcast over the joints would
+    # transpose to pads of reduces, which XLA:CPU fuses into the cotangent of every link's
+    # endpoints (a reduce loop per element: 13% of the rollout's gradient).
+    point = [jax.lax.unstack(points[i], axis=-1) for i in range(3)]
+    lead = jnp.broadcast_shapes(point[0][0].shape, origin[0].shape[:-1])
     n_j = int(movable.size)
-    if isinstance(points, tuple):
-        # One unstack per component, and each point copied over the joints by stacking: the
-        # transposes are a stack and adds. Per-point slices broadcast over the joints would
-        # transpose to pads of reduces, which XLA:CPU fuses into the cotangent of every
-        # link's endpoints (a reduce loop per element: 13% of the rollout's gradient).
-        point = [jax.lax.unstack(points[i], axis=-1) for i in range(3)]
-        lead = jnp.broadcast_shapes(point[0][0].shape, origin[0].shape[:-1])
-        copies = lambda v: jnp.stack([jnp.broadcast_to(v, lead)] * n_j, axis=-1)  # noqa: E731
+    copies = lambda v: jnp.stack([jnp.broadcast_to(v, lead)] * n_j, axis=-1)  # noqa: E731
     per_point = []
     for k in range(len(frames)):
         rot, pri = mask[k] & rotary, mask[k] & ~rotary
-        lever = [(copies(point[i][k]) if isinstance(points, tuple)
-                  else points[..., k, i, None]) - origin[i] for i in range(3)]
+        lever = [copies(point[i][k]) - origin[i] for i in range(3)]
         rows = []
         for i in range(3):
             row = z[(i + 1) % 3] * lever[(i + 2) % 3] - z[(i + 2) % 3] * lever[(i + 1) % 3]
