@@ -154,11 +154,12 @@ class StepRecord(NamedTuple):
 # --------------------------------------------------------------------------- helpers
 
 
-def _solve_spd3(m, b):
-    """m^-1 b for symmetric positive definite 3x3 m (..., 3, 3), b (..., 3): adjugate form,
-    fusable and exact enough for DLS (m has eigenvalues >= lambda^2)."""
-    a, bb, c = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    d, e, f = m[..., 1, 1], m[..., 1, 2], m[..., 2, 2]
+def _solve_spd3(m, b, shift=0.0):
+    """(m + shift I)^-1 b for symmetric positive definite 3x3 m + shift I, m (..., 3, 3),
+    b (..., 3): adjugate form, fusable and exact enough for DLS (eigenvalues >= lambda^2).
+    The shift is added here, inside the fused solve, not as a separate (..., 3, 3) kernel."""
+    a, bb, c = m[..., 0, 0] + shift, m[..., 0, 1], m[..., 0, 2]
+    d, e, f = m[..., 1, 1] + shift, m[..., 1, 2], m[..., 2, 2] + shift
     c00, c01, c02 = d * f - e * e, c * e - bb * f, bb * e - c * d
     c11, c12, c22 = a * f - c * c, bb * c - a * e, a * d - bb * bb
     det = a * c00 + bb * c01 + c * c02
@@ -169,10 +170,16 @@ def _solve_spd3(m, b):
                       (c02 * x0 + c12 * x1 + c22 * x2) * inv], axis=-1)
 
 
-def _dls(jac, xdot, damping):
-    """Damped least squares J^T (J J^T + lambda^2 I)^-1 xdot; jac (..., 3, dof)."""
-    jjt = jnp.einsum("...in,...jn->...ij", jac, jac) + damping**2 * jnp.eye(3, dtype=jac.dtype)
-    return jnp.einsum("...in,...i->...n", jac, _solve_spd3(jjt, xdot))
+def _dls(jac, xdot, damping, sum_axis=None):
+    """Damped least squares J^T (J J^T + lambda^2 I)^-1 xdot; jac (..., 3, dof).
+
+    `sum_axis` (static, a batch axis of jac counted from the end, e.g. -3 for links): the
+    results summed over it by adds of its slices. XLA:CPU runs a reduce over that axis as a
+    library call (the sum by adds: arm forward -5%, its gradient unchanged); one dot that
+    contracts the axis together with the task rows was slower still."""
+    jjt = jnp.einsum("...in,...jn->...ij", jac, jac)
+    out = jnp.einsum("...in,...i->...n", jac, _solve_spd3(jjt, xdot, damping**2))
+    return out if sum_axis is None else sum(jax.lax.unstack(out, axis=sum_axis + 1))
 
 
 def _obstacles_for_arms(obs: Obstacles, caps: Capsule, other_arms: bool):
@@ -248,9 +255,10 @@ def _components(obs: Obstacles, dtype):
     return a, d, _inverse_length_sq(d), c.radius, obs.mask
 
 
-def _field_components(x, v, world, g: Gains, radius):
+def _field_components(x, v, world, g: Gains, radius, by_adds=False):
     """The steering term of a point x from the closest points of every obstacle, and its
     distances. x, v 3-tuples of (...); world from `_components` (..., O); g's arrays (...).
+    `by_adds` (static): sum over the obstacles by adds (see `field._steering_toward`).
     Returns (field 3-tuple (...), signed distances (..., O), NO_CONTACT where masked)."""
     a, d, inv_dd, r, mask = world
     _, gap, gg, inv = _point_axis(x, a, d, inv_dd)
@@ -264,7 +272,7 @@ def _field_components(x, v, world, g: Gains, radius):
     to_surface = jnp.abs(norm - r)
     has_a = (to_surface > _tiny_length(gg.dtype)) & (inv > 0)
     field = _steering_toward(v, tuple(gap[i] * sign for i in range(3)), to_surface, has_a,
-                             g.gamma, g.beta, g.distance_decay, mask)
+                             g.gamma, g.beta, g.distance_decay, mask, by_adds)
     return field, dist
 
 
@@ -333,7 +341,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     split = lambda u: tuple(u[..., i] for i in range(3))  # noqa: E731
     field, ee_dist = _field_components(kin.x, split(state.v),
                                        _components(Obstacles(caps, mask), dtype), ga,
-                                       config.ee_radius)
+                                       config.ee_radius, by_adds=True)
     field = jnp.stack(field, axis=-1)
     dstate = DMPState(x, state.v, state.s)
     tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
@@ -355,7 +363,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # search: stacked (..., 3) results would transpose to pads, and a broadcast push
         # to a reduce, in reverse mode (both slow kernels on XLA:CPU).
         u = jnp.stack([-normal[i] * push for i in range(3)], axis=-1)
-        q_avoid = jnp.sum(_dls(jc, u, config.damping), axis=-2)  # (..., A, dof)
+        q_avoid = _dls(jc, u, config.damping, sum_axis=-3)  # (..., A, dof)
         # Null space of the end-effector task: N q = q - J+ (J q).
         q_avoid = q_avoid - _dls(jac, jnp.einsum("...in,...n->...i", jac, q_avoid),
                                  config.null_damping)

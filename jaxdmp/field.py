@@ -119,11 +119,11 @@ def _steering(x, v, obstacle_points, gamma, beta, decay, mask):
     return jnp.stack(p, axis=-1)
 
 
-def _steering_components(x, v, pts, gamma, beta, decay, mask):
+def _steering_components(x, v, pts, gamma, beta, decay, mask, by_adds=False):
     """The kernel on component arrays (XLA on CPU vectorises these far better than (..., 3)
     arrays): x, v tuples of n arrays (...); pts a tuple of n arrays (..., O); gamma, beta,
-    decay (...) or scalars (decay may be None); mask (..., O) or None. Returns a tuple of n
-    arrays (...)."""
+    decay (...) or scalars (decay may be None); mask (..., O) or None; `by_adds` as in
+    `_steering_toward`. Returns a tuple of n arrays (...)."""
     n = len(x)
     tiny = _tiny(jnp.result_type(x[0]))
     a = tuple(pts[i] - x[i][..., None] for i in range(n))
@@ -131,14 +131,19 @@ def _steering_components(x, v, pts, gamma, beta, decay, mask):
     has_a = aa > tiny * tiny
     inv_dist = jnp.where(has_a, jax.lax.rsqrt(jnp.where(has_a, aa, 1.0)), 0.0)
     ah = tuple(c * inv_dist for c in a)  # unit(a); phi and the direction are scale-free
-    return _steering_toward(v, ah, aa * inv_dist, has_a, gamma, beta, decay, mask)
+    return _steering_toward(v, ah, aa * inv_dist, has_a, gamma, beta, decay, mask, by_adds)
 
 
-def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask):
+def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False):
     """The kernel from the unit directions `ah` (n-tuple of (..., O)) from x to the obstacle
     points, their distances `dist` (..., O) and `has_a` (False where a point is at x), for
     callers that already have them (the point DMP gets them from its closest-point
-    projection without a second normalisation). v: n-tuple of (...)."""
+    projection without a second normalisation). v: n-tuple of (...).
+
+    `by_adds` (static): the sum over the obstacles as adds of their terms (capacities up to
+    `_COPY_LIMIT`) instead of one reduce. XLA:CPU runs the reduce as a library call, which
+    the batched arm step (1024 arms) feels (forward -5% with adds), while the point
+    rollout (8192 points) ran 25-33% slower with adds: callers choose."""
     n = len(v)
     tiny = _tiny(jnp.result_type(v[0]))
     tiny_sq = tiny * tiny
@@ -170,6 +175,9 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask):
         keep = keep & mask
     weight = jnp.where(keep, weight, 0.0)
     scale = -gamma * speed[..., 0]
+    if by_adds and 0 < n_o <= _COPY_LIMIT:
+        terms = [jax.lax.unstack(perp[i] * weight, axis=-1) for i in range(n)]
+        return tuple(scale * sum(terms[i]) for i in range(n))
     return tuple(scale * jnp.sum(perp[i] * weight, axis=-1) for i in range(n))
 
 

@@ -19,6 +19,8 @@ becomes many small batched dots. So `_fk`
   products are broadcast multiply-adds over (..., 4, 4) arrays (vectorised, no dot kernels),
   and the output is written in place rather than stacked. Trees need no special case: the
   parent is read by index. Latency for one configuration is ~2 kernels per frame.
+The controller's component form of a serial chain scans over the frames on (...) components
+instead (`_fk_components`).
 """
 
 from __future__ import annotations
@@ -322,8 +324,9 @@ def _fk(chain: Chain, q, base, out=None, components: bool = False):
 
     @jax.custom_jvp
     def fk(q, base, out, m):
-        poses = _fk_loop(with_model(m), q, base, out)
-        return _pose_components(poses) if components else poses
+        if components:
+            return _fk_components(with_model(m), q, base, out)
+        return _fk_loop(with_model(m), q, base, out)
 
     def rule(primals, tangents):
         if not all(isinstance(t, jax.custom_derivatives.SymbolicZero) for t in tangents[3]):
@@ -344,16 +347,20 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
     q, base, out = primals
     dq, dbase, _ = tangents
     zero = jax.custom_derivatives.SymbolicZero
-    if base is not None and not isinstance(dbase, zero):
-        rel = _fk_loop(chain, q, None, out)
-        poses = sum(base[..., None, :, m, None] * rel[..., None, m, :] for m in range(4))
-    else:
-        rel, poses = None, _fk_loop(chain, q, base, out)
-    if components and rel is not None:  # a moving base: the stacked rule, then split
+    moving_base = base is not None and not isinstance(dbase, zero)
+    if components and moving_base:  # the stacked rule, then split
         poses, d_poses = _fk_jvp(chain, primals, tangents)
         return _pose_components(poses), _pose_components(d_poses)
-    dtype = poses.dtype
-    comps = _pose_components(poses)
+    if moving_base:
+        rel = _fk_loop(chain, q, None, out)
+        poses = sum(base[..., None, :, m, None] * rel[..., None, m, :] for m in range(4))
+        comps = _pose_components(poses)
+    elif components:
+        rel, poses, comps = None, None, _fk_components(chain, q, base, out)
+    else:
+        rel, poses = None, _fk_loop(chain, q, base, out)
+        comps = _pose_components(poses)
+    dtype = comps[0][0][0].dtype
     d_comps = [[[jnp.zeros_like(v) for v in row] for row in frame] for frame in comps]
     d_poses = None if components else jnp.zeros_like(poses)
     movable = [f for f in range(chain.n_frames) if chain.q_index[f] >= 0]
@@ -362,7 +369,7 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
         # components) over an axis would transpose, in reverse mode, to a reduce over that
         # axis, and XLA:CPU runs small reduces as slow library calls (~2 ms a step at 1024
         # arms); products of components transpose to fused multiply-adds.
-        dq = jnp.broadcast_to(dq, (*poses.shape[:-3], chain.dof))
+        dq = jnp.broadcast_to(dq, (*comps[0][0][0].shape, chain.dof))
         axes = _concrete_or_array(chain.axes, dtype)
         p = lambda f, r, c: comps[f][r][c]  # noqa: E731
         w, u = [], []  # per joint: angular and linear parts of dq_j times its twist
@@ -442,6 +449,46 @@ def _pose_components(poses):
     by fused adds instead."""
     return [[[poses[..., f, r, c] for c in range(4)] for r in range(3)]
             for f in range(poses.shape[-3])]
+
+
+def _fk_components(chain: Chain, q, base, out=None):
+    """The forward pass of `_fk(..., components=True)`: `_pose_components` lists.
+
+    A serial chain is one `lax.scan` over its frames whose carry is the parent's 12 pose
+    components, (...) arrays; each component comes out as an (F, ...) array whose frame
+    slices are contiguous. Reading them from `_fk_loop`'s (..., F, 4, 4) buffer instead cost
+    a strided slice per component and the buffer's dynamic slice and update per frame (arm
+    rollout forward, one device: -5-8% with the scan; its gradient unchanged). The loop
+    boundary still materialises each frame once (unrolled, XLA would recompute the prefix
+    per use). Trees use `_fk_loop` (a parent is read by index)."""
+    if not chain.is_serial:
+        return _pose_components(_fk_loop(chain, q, base, out))
+    dtype = q.dtype
+    batch = jnp.broadcast_shapes(q.shape[:-1], () if base is None else base.shape[:-2])
+    q = jnp.broadcast_to(q, (*batch, chain.dof))
+    coeffs = _motion_coefficients(chain, dtype)  # 4 x (F, 4, 4)
+    prismatic = "prismatic" in chain.joint_types  # else skip the (all-zero) displacements
+    c, s, d = _joint_values(chain, q)  # (F, ...)
+    if base is None:
+        root = [[jnp.full(batch, float(r == k), dtype) for k in range(4)] for r in range(3)]
+    else:
+        root = [[jnp.broadcast_to(base[..., r, k], batch) for k in range(4)] for r in range(3)]
+
+    def body(parent, xs):
+        cf, sf, df, (a0, ac, a_s, ad) = xs
+        # Rows 0-2 of the local transform (row 3 is 0 0 0 1 for every frame).
+        local = [[a0[m, k] + cf * ac[m, k] + sf * a_s[m, k] + (df * ad[m, k] if prismatic
+                                                                else 0.0)
+                  for k in range(4)] for m in range(3)]
+        pose = [[sum(parent[r][m] * local[m][k] for m in range(3))
+                 + (parent[r][3] if k == 3 else 0.0) for k in range(4)] for r in range(3)]
+        return pose, pose
+
+    # 12 outputs, not one stacked (12, ...) array: XLA:CPU emits the 12 products as
+    # separate kernels either way, and the stack adds an unfused concatenate per frame.
+    _, poses = jax.lax.scan(body, root, (c, s, d, coeffs))  # [r][k] of (F, ...)
+    return [[[poses[r][k][f] for k in range(4)] for r in range(3)]
+            for f in range(chain.n_frames)]
 
 
 def _fk_loop(chain: Chain, q, base, out=None):

@@ -404,3 +404,30 @@ def test_goal_filter_removes_the_acceleration_jump():
     assert abs(jumps[0.0] - jump) < 0.05 * jump
     assert abs(jumps[20.0] - jump * (1 - np.exp(-20.0 * DT))) < 0.05 * jump * 20.0 * DT
     assert jumps[20.0] < 0.1 * jumps[0.0]
+
+
+def test_damped_least_squares_against_numpy_including_singular_and_summed():
+    """`_dls` (the damping added inside the adjugate solve, the per-link sum by adds) against
+    NumPy's J^T (J J^T + lambda^2 I)^-1 xdot, on random, rank-deficient and zero Jacobians,
+    and summed over a link axis; gradients by finite differences."""
+    from jax.test_util import check_grads
+
+    from jaxdmp.control import _dls
+
+    rng = np.random.default_rng(4)
+    jac = rng.normal(size=(6, 5, 3, 7))
+    jac[0, 0] = 0.0  # zero Jacobian (a link at the base)
+    jac[1, 2, 2] = jac[1, 2, 0]  # rank 2
+    jac[2, 1, :, 3:] = 0.0  # joints that do not move the point
+    xdot = rng.normal(size=(6, 5, 3))
+    lam = 0.05
+    ref = np.einsum("...in,...i->...n", jac,
+                    np.linalg.solve(jac @ np.swapaxes(jac, -1, -2) + lam**2 * np.eye(3),
+                                    xdot[..., None])[..., 0])
+    got = np.asarray(jax.jit(lambda j, x: _dls(j, x, lam))(jac, xdot))
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(got[0, 0], 0.0)
+    summed = np.asarray(jax.jit(lambda j, x: _dls(j, x, lam, sum_axis=-3))(jac, xdot))
+    np.testing.assert_allclose(summed, ref.sum(axis=-2), rtol=1e-10, atol=1e-12)
+    check_grads(lambda j, x: _dls(j, x, lam, sum_axis=-3), (jnp.asarray(jac[:2]),
+                jnp.asarray(xdot[:2])), order=1, modes=("fwd", "rev"), eps=1e-6)

@@ -76,6 +76,28 @@ def test_matches_rodrigues_reference_on_random_configurations(n_obs, n):
     assert np.max(np.abs(got - ref) / scale) <= 1e-10
 
 
+@pytest.mark.parametrize("n_obs", [1, 5, 40])
+def test_sum_over_obstacles_by_adds_matches_rodrigues_reference(n_obs):
+    """The arm step's form of the kernel (`by_adds`: the sum over obstacles as adds up to
+    32 obstacles, the reduce above), with a mask, against the reference on the kept ones."""
+    from jaxdmp import field
+
+    rng = np.random.default_rng(10 + n_obs)
+    x, v, obs = random_configs(rng, 300, n_obs)
+    gamma, beta = rng.uniform(-50, 2000, 300), rng.uniform(0, 10, 300)
+    mask = rng.uniform(size=(300, n_obs)) < 0.7
+    split = lambda a: tuple(jnp.asarray(a[..., i]) for i in range(3))  # noqa: E731
+    kernel = jax.jit(lambda *a: field._steering_components(*a, by_adds=True))
+    got = np.stack(kernel(split(x), split(v), split(obs), gamma, beta, None, mask), -1)
+    ref = np.zeros_like(got)
+    for j in range(n_obs):  # masked obstacles contribute nothing
+        keep = mask[:, j]
+        ref[keep] += rodrigues_reference(x[keep], v[keep], obs[keep, j:j + 1], gamma[keep],
+                                         beta[keep])
+    scale = np.maximum(1.0, np.linalg.norm(ref, axis=-1, keepdims=True))
+    assert np.max(np.abs(got - ref) / scale) <= 1e-10
+
+
 def test_distance_decay_matches_reference_and_zero_decay_is_exact():
     rng = np.random.default_rng(1)
     x, v, obs = random_configs(rng, 1000, 4)

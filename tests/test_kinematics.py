@@ -370,3 +370,49 @@ def test_errors(chain):
     # Inside jit, values are not checked (tracers), shapes still are.
     f = jax.jit(lambda q: jaxdmp.forward_kinematics(chain, q))
     assert bool(jnp.isnan(f(jnp.full(7, jnp.nan))).any())
+
+
+def test_component_fk_scan_and_tree_paths_against_hand_built_poses():
+    """`_fk(..., components=True)`: the scan over frames (serial chains: skewed axes, a
+    prismatic joint, a fixed tip, with and without a base pose) and the loop (trees) against
+    poses composed by hand with Rodrigues' formula; derivatives by finite differences."""
+    def rot(axis, a):
+        k = np.asarray(axis, float) / np.linalg.norm(axis)
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        t = np.eye(4)
+        t[:3, :3] = np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * kx @ kx
+        return t
+
+    origins = np.stack([np.eye(4), trans([0, 0, 0.3]) @ rx(0.2), trans([0.1, 0, 0]) @ rz(0.3),
+                        trans([0, 0.2, 0.05]) @ rx(-0.4), trans([0.0, 0.0, 0.12])])
+    axes = np.array([[0, 0, 0], [1.0, 2.0, 2.0], [0, 1, 0], [0.3, -0.2, 1.0], [0, 0, 0]])
+    types = ["fixed", "revolute", "prismatic", "continuous", "fixed"]
+    serial = jaxdmp.Chain.create(["r", "a", "b", "c", "tip"], [-1, 0, 1, 2, 3], types,
+                                 origins, axes, lower=[-1, 0, np.nan], upper=[1, 0.5, np.nan])
+    tree = jaxdmp.Chain.create(["r", "a", "b", "c", "tip"], [-1, 0, 1, 0, 3], types,
+                               origins, axes, lower=[-1, 0, np.nan], upper=[1, 0.5, np.nan])
+    assert serial.is_serial and not tree.is_serial
+    qs = np.array([[0.7, 0.25, -1.1], [-0.3, 0.1, 2.0]])
+    base = trans([0.3, -0.1, 0.2]) @ rx(0.3) @ rz(-0.5)
+    for chain, parents in ((serial, [-1, 0, 1, 2, 3]), (tree, [-1, 0, 1, 0, 3])):
+        for b in (None, base):
+            want = []
+            for q in qs:
+                local = [origins[0], origins[1] @ rot(axes[1], q[0]),
+                         origins[2] @ trans(np.array([0, 1.0, 0]) * q[1]),
+                         origins[3] @ rot(axes[3], q[2]), origins[4]]
+                poses = []
+                for f, p in enumerate(parents):
+                    parent = (np.eye(4) if b is None else b) if p < 0 else poses[p]
+                    poses.append(parent @ local[f])
+                want.append(np.stack(poses))
+            comps = kin._fk(chain, jnp.asarray(qs), None if b is None else jnp.asarray(b),
+                            components=True)
+            got = np.stack([np.stack([np.stack(row, -1) for row in f], -2) for f in comps], -3)
+            np.testing.assert_allclose(got, np.stack(want)[..., :3, :], atol=1e-12)
+
+        def flat(x, chain=chain):
+            return jnp.stack([v for f in kin._fk(chain, x, jnp.asarray(base), components=True)
+                              for row in f for v in row], -1)
+
+        check_grads(flat, (jnp.asarray(qs[0]),), order=2, modes=("fwd", "rev"), eps=1e-5)
