@@ -170,16 +170,16 @@ def _solve_spd3(m, b, shift=0.0):
                       (c02 * x0 + c12 * x1 + c22 * x2) * inv], axis=-1)
 
 
-def _dls(jac, xdot, damping, sum_axis=None):
+def _dls(jac, xdot, damping, sum_links=False):
     """Damped least squares J^T (J J^T + lambda^2 I)^-1 xdot; jac (..., 3, dof).
 
-    `sum_axis` (static, a batch axis of jac counted from the end, e.g. -3 for links): the
-    results summed over it by adds of its slices. XLA:CPU runs a reduce over that axis as a
-    library call (the sum by adds: arm forward -5%, its gradient unchanged); one dot that
-    contracts the axis together with the task rows was slower still."""
+    `sum_links` (static): jac is (..., L, 3, dof) and the (..., L, dof) results are summed
+    over L by adds of its slices. XLA:CPU runs a reduce over that axis as a library call
+    (the sum by adds: arm forward -5%, its gradient unchanged); one dot that contracts L
+    together with the task rows was slower still."""
     jjt = jnp.einsum("...in,...jn->...ij", jac, jac)
     out = jnp.einsum("...in,...i->...n", jac, _solve_spd3(jjt, xdot, damping**2))
-    return out if sum_axis is None else sum(jax.lax.unstack(out, axis=sum_axis + 1))
+    return sum(jax.lax.unstack(out, axis=-2)) if sum_links else out
 
 
 def _obstacles_for_arms(obs: Obstacles, caps: Capsule, other_arms: bool):
@@ -334,7 +334,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     kin = _controller_kinematics(arm, state.q, base)  # component arrays, see its docstring
     dtype = kin.radius.dtype
     x = jnp.stack(kin.x, axis=-1)
-    caps, mask = _obstacles_for_arms(obs, kin.capsules, config.other_arms)
+    links = kin.capsules
+    caps, mask = _obstacles_for_arms(obs, links, config.other_arms)
     ga = jax.tree.map(lambda v: jnp.asarray(v, dtype)[..., None], g)  # per arm of a scene
 
     # End effector: steering from the closest point of every obstacle (volumetric obstacles).
@@ -354,7 +355,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     # Spheres alone (no other arms' links among the obstacles): point-segment kernels.
     spheres = obs.spheres and not (config.other_arms and kin.radius.shape[-2] > 1)
     _, valid, (d, c, _, normal) = _nearest_components(
-        kin.capsules, caps, mask[..., None, :], spheres, (kin.a, kin.b))  # (..., A, L) each
+        links, caps, mask[..., None, :], spheres, (kin.a, kin.b))  # (..., A, L) each
     if config.whole_arm:
         jc = kin.point_jacobians(c)  # point Jacobian of c on its link, (..., A, L, 3, dof)
         margin, rep = ga.margin[..., None], ga.repulsion[..., None]
@@ -363,7 +364,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # search: stacked (..., 3) results would transpose to pads, and a broadcast push
         # to a reduce, in reverse mode (both slow kernels on XLA:CPU).
         u = jnp.stack([-normal[i] * push for i in range(3)], axis=-1)
-        q_avoid = _dls(jc, u, config.damping, sum_axis=-3)  # (..., A, dof)
+        q_avoid = _dls(jc, u, config.damping, sum_links=True)  # (..., A, dof)
         # Null space of the end-effector task: N q = q - J+ (J q).
         q_avoid = q_avoid - _dls(jac, jnp.einsum("...in,...n->...i", jac, q_avoid),
                                  config.null_damping)

@@ -304,7 +304,8 @@ def _fk(chain: Chain, q, base, out=None, components: bool = False):
 
     `out`, an array of the result's shape and dtype or None, is the buffer the loop writes
     into (every slot is written before it is read, so its values do not matter): donated by
-    the caller, XLA reuses its memory for the result instead of allocating a fresh one.
+    the caller, XLA reuses its memory for the result instead of allocating a fresh one
+    (stacked results only: with `components` it is not written).
 
     Derivatives come from the joint twists (`_fk_jvp`), not from differentiating the loop:
     reverse mode through the loop carried the whole pose buffer through every iteration and
@@ -325,7 +326,7 @@ def _fk(chain: Chain, q, base, out=None, components: bool = False):
     @jax.custom_jvp
     def fk(q, base, out, m):
         if components:
-            return _fk_components(with_model(m), q, base, out)
+            return _fk_components(with_model(m), q, base)
         return _fk_loop(with_model(m), q, base, out)
 
     def rule(primals, tangents):
@@ -356,7 +357,7 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
         poses = sum(base[..., None, :, m, None] * rel[..., None, m, :] for m in range(4))
         comps = _pose_components(poses)
     elif components:
-        rel, poses, comps = None, None, _fk_components(chain, q, base, out)
+        rel, poses, comps = None, None, _fk_components(chain, q, base)
     else:
         rel, poses = None, _fk_loop(chain, q, base, out)
         comps = _pose_components(poses)
@@ -451,7 +452,7 @@ def _pose_components(poses):
             for f in range(poses.shape[-3])]
 
 
-def _fk_components(chain: Chain, q, base, out=None):
+def _fk_components(chain: Chain, q, base):
     """The forward pass of `_fk(..., components=True)`: `_pose_components` lists.
 
     A serial chain is one `lax.scan` over its frames whose carry is the parent's 12 pose
@@ -462,7 +463,7 @@ def _fk_components(chain: Chain, q, base, out=None):
     boundary still materialises each frame once (unrolled, XLA would recompute the prefix
     per use). Trees use `_fk_loop` (a parent is read by index)."""
     if not chain.is_serial:
-        return _pose_components(_fk_loop(chain, q, base, out))
+        return _pose_components(_fk_loop(chain, q, base))
     dtype = q.dtype
     batch = jnp.broadcast_shapes(q.shape[:-1], () if base is None else base.shape[:-2])
     q = jnp.broadcast_to(q, (*batch, chain.dof))

@@ -427,7 +427,7 @@ def test_damped_least_squares_against_numpy_including_singular_and_summed():
     got = np.asarray(jax.jit(lambda j, x: _dls(j, x, lam))(jac, xdot))
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
     np.testing.assert_array_equal(got[0, 0], 0.0)
-    summed = np.asarray(jax.jit(lambda j, x: _dls(j, x, lam, sum_axis=-3))(jac, xdot))
+    summed = np.asarray(jax.jit(lambda j, x: _dls(j, x, lam, sum_links=True))(jac, xdot))
     np.testing.assert_allclose(summed, ref.sum(axis=-2), rtol=1e-10, atol=1e-12)
-    check_grads(lambda j, x: _dls(j, x, lam, sum_axis=-3), (jnp.asarray(jac[:2]),
+    check_grads(lambda j, x: _dls(j, x, lam, sum_links=True), (jnp.asarray(jac[:2]),
                 jnp.asarray(xdot[:2])), order=1, modes=("fwd", "rev"), eps=1e-6)
