@@ -36,6 +36,7 @@ from jaxdmp.kinematics import (
     _float_dtype,
     _jacobians,
     _lincomb,
+    _point_jacobian_columns,
     _take_static,
     call_bound,
     prepare,
@@ -318,6 +319,9 @@ class ControlKinematics(NamedTuple):
         radius: (..., L) link capsule radii, m.
         point_jacobians: points on the links ((..., L, 3) or a 3-tuple of (..., L)) ->
             (..., L, 3, dof) linear Jacobians.
+        point_columns: None, or points on the links (3-tuple of (..., L)) -> their linear
+            Jacobians as component columns ({dof index: 3-tuple of (..., L)},
+            `kinematics._point_jacobian_columns`; joints that move none of them left out).
     """
 
     x: tuple
@@ -326,6 +330,7 @@ class ControlKinematics(NamedTuple):
     b: tuple
     radius: jax.Array
     point_jacobians: Callable
+    point_columns: Callable | None = None
 
     @property
     def capsules(self) -> Capsule:
@@ -366,7 +371,8 @@ def _controller_kinematics(arm, q, base) -> ControlKinematics:
     radius = jnp.broadcast_to(local.radius, ends[0][0].shape)
     return ControlKinematics(
         x, ee_jac, ends[0], ends[1], radius,
-        lambda points: _jacobians(arm.chain, comps, arm.link_frames, points, linear_only=True))
+        lambda points: _jacobians(arm.chain, comps, arm.link_frames, points, linear_only=True),
+        lambda points: _point_jacobian_columns(arm.chain, comps, arm.link_frames, points))
 
 
 _arm_kinematics_jit = jax.jit(_arm_kinematics)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
+from jaxdmp._fusion import materialize
 from jaxdmp.arm import _controller_kinematics
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
 from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
@@ -158,16 +159,24 @@ def _solve_spd3(m, b, shift=0.0):
     """(m + shift I)^-1 b for symmetric positive definite 3x3 m + shift I, m (..., 3, 3),
     b (..., 3): adjugate form, fusable and exact enough for DLS (eigenvalues >= lambda^2).
     The shift is added here, inside the fused solve, not as a separate (..., 3, 3) kernel."""
-    a, bb, c = m[..., 0, 0] + shift, m[..., 0, 1], m[..., 0, 2]
-    d, e, f = m[..., 1, 1] + shift, m[..., 1, 2], m[..., 2, 2] + shift
+    entries = (m[..., 0, 0], m[..., 0, 1], m[..., 0, 2], m[..., 1, 1], m[..., 1, 2], m[..., 2, 2])
+    return jnp.stack(_solve_spd3_entries(entries, (b[..., 0], b[..., 1], b[..., 2]), shift),
+                     axis=-1)
+
+
+def _solve_spd3_entries(m, b, shift=0.0):
+    """`_solve_spd3` on components: m the upper triangle (m00, m01, m02, m11, m12, m22),
+    b a 3-tuple, each (...). Returns a 3-tuple."""
+    a, bb, c = m[0] + shift, m[1], m[2]
+    d, e, f = m[3] + shift, m[4], m[5] + shift
     c00, c01, c02 = d * f - e * e, c * e - bb * f, bb * e - c * d
     c11, c12, c22 = a * f - c * c, bb * c - a * e, a * d - bb * bb
     det = a * c00 + bb * c01 + c * c02
     inv = 1.0 / det
-    x0, x1, x2 = b[..., 0], b[..., 1], b[..., 2]
-    return jnp.stack([(c00 * x0 + c01 * x1 + c02 * x2) * inv,
-                      (c01 * x0 + c11 * x1 + c12 * x2) * inv,
-                      (c02 * x0 + c12 * x1 + c22 * x2) * inv], axis=-1)
+    x0, x1, x2 = b
+    return ((c00 * x0 + c01 * x1 + c02 * x2) * inv,
+            (c01 * x0 + c11 * x1 + c12 * x2) * inv,
+            (c02 * x0 + c12 * x1 + c22 * x2) * inv)
 
 
 def _dls(jac, xdot, damping, sum_links=False):
@@ -180,6 +189,30 @@ def _dls(jac, xdot, damping, sum_links=False):
     jjt = jnp.einsum("...in,...jn->...ij", jac, jac)
     out = jnp.einsum("...in,...i->...n", jac, _solve_spd3(jjt, xdot, damping**2))
     return sum(jax.lax.unstack(out, axis=-2)) if sum_links else out
+
+
+def _link_dls(cols, u, damping, dof):
+    """sum over the links l of J_l^T (J_l J_l^T + lambda^2 I)^-1 u_l, from the links' point
+    Jacobians as component columns ({j: 3-tuple of (..., L)}, `point_columns`) and u a
+    3-tuple of (..., L). Returns (..., dof).
+
+    Element-wise on (..., L) arrays: J J^T and J^T y as batched (..., L, 3, dof) products
+    ran as small matrix-product kernels, the slowest of the step (forward and reverse).
+    The columns and the solutions y are each read by several kernels: computed once."""
+    cols = {j: tuple(materialize(c) for c in col) for j, col in cols.items()}
+    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    m = tuple(sum(col[a] * col[b] for col in cols.values()) for a, b in pairs)
+    y = tuple(materialize(v) for v in _solve_spd3_entries(m, u, damping**2))
+    lead = y[0].shape[:-1]
+    out = []
+    for j in range(dof):
+        if j not in cols:
+            out.append(jnp.zeros(lead, y[0].dtype))
+            continue
+        w = cols[j]
+        r = w[0] * y[0] + w[1] * y[1] + w[2] * y[2]
+        out.append(sum(jax.lax.unstack(r, axis=-1)))
+    return jnp.stack(out, axis=-1)
 
 
 def _obstacles_for_arms(obs: Obstacles, caps: Capsule, other_arms: bool):
@@ -340,7 +373,10 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
 
     # End effector: steering from the closest point of every obstacle (volumetric obstacles).
     split = lambda u: tuple(u[..., i] for i in range(3))  # noqa: E731
-    field, ee_dist = _field_components(kin.x, split(state.v),
+    # The velocity's components computed once: their cotangents then reach the pad that
+    # assembles v's as arrays, not as the field's whole reverse pass per element.
+    vsplit = tuple(materialize(c) for c in split(state.v))
+    field, ee_dist = _field_components(kin.x, vsplit,
                                        _components(Obstacles(caps, mask), dtype), ga,
                                        config.ee_radius, by_adds=True)
     field = jnp.stack(field, axis=-1)
@@ -357,14 +393,17 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     _, valid, (d, c, _, normal) = _nearest_components(
         links, caps, mask[..., None, :], spheres, (kin.a, kin.b))  # (..., A, L) each
     if config.whole_arm:
-        jc = kin.point_jacobians(c)  # point Jacobian of c on its link, (..., A, L, 3, dof)
         margin, rep = ga.margin[..., None], ga.repulsion[..., None]
         push = rep * _ramp((margin - d) / margin) * valid
         # Away from the obstacle, m/s. Per component, as everything from the nearest
         # search: stacked (..., 3) results would transpose to pads, and a broadcast push
         # to a reduce, in reverse mode (both slow kernels on XLA:CPU).
-        u = jnp.stack([-normal[i] * push for i in range(3)], axis=-1)
-        q_avoid = _dls(jc, u, config.damping, sum_links=True)  # (..., A, dof)
+        u = tuple(materialize(-normal[i] * push) for i in range(3))
+        if kin.point_columns is not None:  # point Jacobians of c on its link as columns
+            q_avoid = _link_dls(kin.point_columns(c), u, config.damping, state.q.shape[-1])
+        else:  # (..., A, L, 3, dof) point Jacobians
+            q_avoid = _dls(kin.point_jacobians(c), jnp.stack(u, axis=-1), config.damping,
+                           sum_links=True)  # (..., A, dof)
         # Null space of the end-effector task: N q = q - J+ (J q).
         q_avoid = q_avoid - _dls(jac, jnp.einsum("...in,...n->...i", jac, q_avoid),
                                  config.null_damping)
@@ -372,8 +411,14 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
 
     # Joint limits: velocity by uniform scaling (keeps the direction), positions by clamping.
     qd_max = jnp.asarray(arm.qd_max, dtype)
-    ratio = jnp.max(jnp.abs(qdot) / qd_max, axis=-1, keepdims=True)
-    qdot = qdot / jnp.maximum(ratio, 1.0)
+    # Written out: a max over the joints is a library call (forward), the scale's broadcast
+    # over them a reduce (reverse; its copies by stacking transpose to fused adds).
+    r = jnp.abs(qdot) / qd_max
+    ratio = r[..., 0]
+    for j in range(1, r.shape[-1]):
+        ratio = jnp.maximum(ratio, r[..., j])
+    scale = 1.0 / jnp.maximum(ratio, 1.0)
+    qdot = qdot * jnp.stack([scale] * qdot.shape[-1], axis=-1)
     q_next = state.q + dt * qdot
     limited = jnp.asarray(arm.limited)
     q_next = jnp.where(limited, jnp.clip(q_next, jnp.asarray(arm.q_lower, dtype),

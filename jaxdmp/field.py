@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
+from jaxdmp._fusion import materialize
 
 __all__ = [
     "BETA_PYDMP",
@@ -174,6 +175,9 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False
     if mask is not None:
         keep = keep & mask
     weight = jnp.where(keep, weight, 0.0)
+    if by_adds:
+        # Read by the n sums: computed once (the batched arm step: forward -10%).
+        weight = materialize(weight)
     scale = -gamma * speed[..., 0]
     if by_adds and 0 < n_o <= _COPY_LIMIT:
         terms = [jax.lax.unstack(perp[i] * weight, axis=-1) for i in range(n)]

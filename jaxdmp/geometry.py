@@ -24,8 +24,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from jaxdmp import _checks
+from jaxdmp._fusion import materialize
 
 __all__ = [
     "Capsule",
@@ -301,6 +303,19 @@ def _fallback_normal(d1, d2, tiny_sq):
     return n
 
 
+def _perpendicular_unit(d, tiny_sq):
+    """`_fallback_normal(d, 0, tiny_sq)`: a unit perpendicular of d (+z for a zero d), the
+    normal of a point on the axis d (the cross product with a zero axis left out)."""
+    zero, one = jnp.zeros_like(d[0]), jnp.ones_like(d[0])
+    eps = jnp.finfo(jnp.result_type(d[0])).eps
+    # Cross with the coordinate axis least aligned with d: (0, d2, -d1) or (-d2, 0, d0).
+    use_x = jnp.abs(d[0]) <= jnp.maximum(jnp.abs(d[1]), jnp.abs(d[2]))
+    perp = (jnp.where(use_x, zero, -d[2]), jnp.where(use_x, d[2], zero),
+            jnp.where(use_x, -d[1], d[0]))
+    n, _ = _unit_or(perp, (zero, zero, one), jnp.maximum((64.0 * eps) ** 2 * _dot(d, d), tiny_sq))
+    return n
+
+
 def _max_abs(v):
     return jnp.maximum(jnp.maximum(jnp.abs(v[0]), jnp.abs(v[1])), jnp.abs(v[2]))
 
@@ -405,8 +420,10 @@ def _point_axis(x, a, d, inv_dd=None):
     return tuple(a[i] + t * d[i] for i in range(3)), gap, gg, inv
 
 
-def _argmin_last(d):
-    """(argmin, min) over the last axis by a pairwise tournament of elementwise selects.
+def _argmin_last(d, payload=None):
+    """(argmin, min) over the last axis by a pairwise tournament of elementwise selects;
+    with `payload` (a tuple of arrays of d's shape), also the payload's values at the
+    argmin: (argmin, min, payload tuple).
 
     XLA on CPU lowers `jnp.argmin` to a variadic reduction that does not vectorise (4x the
     cost of the whole distance kernel here); log2(M) rounds of `where` do. Ties keep the lower
@@ -414,16 +431,21 @@ def _argmin_last(d):
     """
     n = d.shape[-1]
     idx = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), d.shape)
+    pay = () if payload is None else tuple(payload)
+
+    def pad(v, fill):
+        return jnp.concatenate([v, jnp.full((*v.shape[:-1], 1), fill, v.dtype)], axis=-1)
+
     while n > 1:
         if n % 2:
-            d = jnp.concatenate([d, jnp.full((*d.shape[:-1], 1), jnp.inf, d.dtype)], axis=-1)
-            idx = jnp.concatenate([idx, jnp.zeros((*idx.shape[:-1], 1), jnp.int32)], axis=-1)
+            d, idx, pay = pad(d, jnp.inf), pad(idx, 0), tuple(pad(v, 0) for v in pay)
             n += 1
         take = d[..., 1::2] < d[..., 0::2]
-        d = jnp.where(take, d[..., 1::2], d[..., 0::2])
-        idx = jnp.where(take, idx[..., 1::2], idx[..., 0::2])
+        d, idx, *pay = (jnp.where(take, v[..., 1::2], v[..., 0::2]) for v in (d, idx, *pay))
         n //= 2
-    return idx[..., 0], d[..., 0]
+    if payload is None:
+        return idx[..., 0], d[..., 0]
+    return idx[..., 0], d[..., 0], tuple(v[..., 0] for v in pay)
 
 
 def _expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
@@ -494,36 +516,88 @@ def _nearest_candidates(x: Capsule, y: Capsule, mask):
     return index, valid, jnp.take_along_axis(packed, index[..., None], axis=-2)
 
 
-def _sphere_separation_components(p1, q1, r1, c, r2):
-    """`_separation_components` for a sphere y (centre c 3-tuple, radius r2): the same
-    results (the general kernel with q2 = p2 reduces to this projection) at a fraction of
-    the cost. Returns (distance, point_x, point_y, normal)."""
+def _sphere_primal(p1, q1, r1, c, r2):
+    """The sphere separation's values and what its tangent map reads (see
+    `_sphere_separation_components`)."""
     dtype = jnp.result_type(p1[0])
     tiny_sq = _tiny_length(dtype) ** 2
     eps = jnp.finfo(dtype).eps
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     w = tuple(c[i] - p1[i] for i in range(3))
-    s, diff = _off_axis(w, d1, _inverse_length_sq(d1))  # diff: axis point of x -> centre
+    inv_dd = _inverse_length_sq(d1)
+    t = _dot(w, d1) * inv_dd
+    s = jnp.clip(t, 0.0, 1.0)
+    diff = tuple(w[i] - s * d1[i] for i in range(3))  # axis point of x -> centre
+    vv = _dot(diff, diff)
     floor_sq = jnp.maximum((64.0 * eps * (_max_abs(p1) + _max_abs(c) + _max_abs(d1))) ** 2,
                            tiny_sq)
-    zero = jnp.zeros_like(s)
-    normal, _ = _unit_or(diff, _fallback_normal(d1, (zero, zero, zero), tiny_sq), floor_sq)
-    # Envelope theorem, as in `_separation_components`.
-    sg = jax.lax.stop_gradient
-    s0, n0 = sg(s), tuple(sg(v) for v in normal)
-    gap0 = tuple(w[i] - s0 * d1[i] for i in range(3))
-    norm0 = jnp.sqrt(sg(_dot(diff, diff)))
-    distance = norm0 + _dot(gap0, n0) - sg(_dot(gap0, n0)) - r1 - r2
+    big = vv > floor_sq
+    inv = jnp.where(big, jax.lax.rsqrt(jnp.where(big, vv, 1.0)), 0.0)
+    ok = inv > 0.0  # = big; its consumers read the rsqrt's kernel, not the floor again
+    fallback = lambda d: _perpendicular_unit(d, tiny_sq)  # noqa: E731
+    fb = fallback(d1)
+    normal = tuple(jnp.where(ok, diff[i] * inv, fb[i]) for i in range(3))
+    distance = jnp.sqrt(vv) - r1 - r2
     px = tuple(p1[i] + s * d1[i] + r1 * normal[i] for i in range(3))
     py = tuple(c[i] - r2 * normal[i] for i in range(3))
-    return distance, px, py, normal
+    inner = (t > 0.0) & (t < 1.0) & (inv_dd > 0.0)  # s moves with the inputs
+    return (distance, px, py, normal), (d1, w, inv_dd, t, s, ok, inv, normal, inner, fallback)
+
+
+@jax.custom_jvp
+def _sphere_separation_components(p1, q1, r1, c, r2):
+    """`_separation_components` for a sphere y (centre c 3-tuple, radius r2): the same
+    results (the general kernel with q2 = p2 reduces to this projection) at a fraction of
+    the cost. Returns (distance, point_x, point_y, normal).
+
+    Its JVP is written out (`_sphere_separation_jvp`): autodiff's reverse pass recomputed
+    the projection and the fallback normal in each of the six kernels of the link
+    endpoints' cotangents (the arm rollout's gradient: -10%)."""
+    return _sphere_primal(p1, q1, r1, c, r2)[0]
+
+
+def _sphere_separation_jvp(primals, tangents):
+    """Tangents of the axis point a = p1 + s d1 (s = clip(w.d1 / d1.d1), w = c - p1) and
+    of diff = c - a: the normal moves by (I - n n^T) d diff / |diff| (or as the fallback
+    normal, where diff vanishes); the distance by n . (dc - (1 - s) dp1 - s dq1) - dr1 - dr2
+    (envelope theorem: the s term is perpendicular to n). Shared terms are computed once
+    (`materialize`), for the tangents here and for the cotangents in reverse mode."""
+    out, (d1, w, inv_dd, t, s, ok, inv, n, inner, fallback) = _sphere_primal(*primals)
+    dp1, dq1, dr1, dc, dr2 = tangents
+    r1, r2 = primals[2], primals[4]
+    zero = jnp.zeros_like(s)
+    given = lambda v: tuple(zero if isinstance(e, SymbolicZero) else e for e in v)  # noqa: E731
+    dp1, dq1, dc = given(dp1), given(dq1), given(dc)
+    keep = lambda v: materialize(v, like=s)  # noqa: E731
+    dd1 = tuple(dq1[i] - dp1[i] for i in range(3))
+    dw = tuple(dc[i] - dp1[i] for i in range(3))
+    ds = keep(jnp.where(inner, (_dot(dw, d1) + _dot(w, dd1) - 2.0 * t * _dot(d1, dd1))
+                        * inv_dd, 0.0))
+    da = tuple(keep(dp1[i] + s * dd1[i] + ds * d1[i]) for i in range(3))
+    ddiff = tuple(dc[i] - da[i] for i in range(3))
+    proj = _dot(n, ddiff)
+    _, dfb = jax.jvp(fallback, (d1,), (dd1,))
+    dn = tuple(keep(jnp.where(ok, (ddiff[i] - n[i] * proj) * inv, dfb[i])) for i in range(3))
+    ddist = proj + ds * _dot(n, d1)
+    dpx = [da[i] + r1 * dn[i] for i in range(3)]
+    dpy = [dc[i] - r2 * dn[i] for i in range(3)]
+    if not isinstance(dr1, SymbolicZero):
+        ddist = ddist - dr1
+        dpx = [dpx[i] + dr1 * n[i] for i in range(3)]
+    if not isinstance(dr2, SymbolicZero):
+        ddist = ddist - dr2
+        dpy = [dpy[i] - dr2 * n[i] for i in range(3)]
+    return out, (ddist, tuple(dpx), tuple(dpy), dn)
+
+
+_sphere_separation_components.defjvp(_sphere_separation_jvp, symbolic_zeros=True)
 
 
 def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None):
     """`_nearest_components` for spheres y (..., M): the nearest by point-segment distances
-    (~4x cheaper than the segment-segment kernel), the winners picked by a one-hot product
-    (one small dot kernel; a gather here cost more than the whole selection), and their
-    exact separations by `_sphere_separation_components`."""
+    (~4x cheaper than the segment-segment kernel), the winners' centres and radii carried
+    through the argmin tournament (a one-hot product or a gather cost more than the whole
+    selection), and their exact separations by `_sphere_separation_components`."""
     sg = jax.lax.stop_gradient
     p = tuple(v[..., :, None] for v in _split(x.a))  # (..., N, 1)
     d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
@@ -533,16 +607,16 @@ def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None):
     d_all = sg(jnp.sqrt(_dot(g, g)) - y.radius[..., None, :])
     if mask is not None:
         d_all = jnp.where(mask, d_all, jnp.inf)
-    index, d_min = _argmin_last(d_all)  # (..., N)
-    valid = jnp.isfinite(d_min)
-    rows = jnp.concatenate([y.a, y.radius[..., None]], axis=-1)  # (..., M, 4)
-    pick = (index[..., None] == jnp.arange(rows.shape[-2], dtype=index.dtype)).astype(rows.dtype)
-    win = jnp.einsum("...nm,...mk->...nk", pick, rows)  # exact: one 1 and zeros per row
+    rows = tuple(jnp.broadcast_to(v[..., None, :], d_all.shape)
+                 for v in (*_split(y.a), y.radius))
+    index, d_min, win = _argmin_last(d_all, rows)  # (..., N)
+    # Each read by several kernels: computed once (forward -10% with the two below).
+    valid = jnp.isfinite(materialize(d_min))
+    win = tuple(materialize(v) for v in win)
     p1, q1 = (_split(x.a), _split(x.b)) if x_parts is None else x_parts
     shape = jnp.broadcast_shapes(x.radius.shape, index.shape)
     p1, q1 = (tuple(jnp.broadcast_to(v, shape) for v in e) for e in (p1, q1))
-    dist, px, py, n = _sphere_separation_components(
-        p1, q1, x.radius, (win[..., 0], win[..., 1], win[..., 2]), win[..., 3])
+    dist, px, py, n = _sphere_separation_components(p1, q1, x.radius, win[:3], win[3])
     dist = jnp.where(valid, dist, jnp.asarray(NO_CONTACT, dist.dtype))
     return index, valid, (dist, px, py, n)
 

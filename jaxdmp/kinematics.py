@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
+from jaxdmp._fusion import materialize
 
 __all__ = [
     "JOINT_TYPES",
@@ -375,7 +376,9 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
         p = lambda f, r, c: comps[f][r][c]  # noqa: E731
         w, u = [], []  # per joint: angular and linear parts of dq_j times its twist
         for f in movable:
-            dqj = dq[..., chain.q_index[f]]
+            # Computed once: XLA:CPU would fuse the joint's whole cotangent (its share of
+            # every frame below) into the pad that assembles dq's (gradient -5%).
+            dqj = materialize(dq[..., chain.q_index[f]], like=comps[f][0][3])
             z = [_lincomb([p(f, i, k) for k in range(3)], axes[f])
                  for i in range(3)]
             if chain.joint_types[f] in _ROTARY:
@@ -612,6 +615,41 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
         per_point.append(jnp.stack([jnp.broadcast_to(r, shape) for r in rows], axis=-2))
     shape = jnp.broadcast_shapes(*(x.shape for x in per_point))
     return jnp.stack([jnp.broadcast_to(x, shape) for x in per_point], axis=-3)
+
+
+def _point_jacobian_columns(chain: Chain, comps, frames: Sequence[int], points):
+    """The linear point Jacobians of `_jacobians(..., linear_only=True)` as columns of
+    component arrays: {dof index j: (row 0, row 1, row 2)}, each (..., K), for the joints
+    that move at least one of the K points (the others' columns are zero and left out).
+
+    comps: `_pose_components` (nested lists [f][row][col] of (...)); points: 3-tuple of
+    (..., K) on `frames`. With the K points on the minor axis, a controller's products with
+    the Jacobians are element-wise: as batched (..., K, 3, dof) matrix products they were
+    XLA:CPU's slowest kernels of the arm step (small dots)."""
+    axes = _concrete_or_array(chain.axes, comps[0][0][0].dtype)
+    mask = _ancestor_mask(chain, frames)  # (K, dof) static
+    k = len(frames)
+    lead = jnp.broadcast_shapes(points[0].shape[:-1], comps[0][0][0].shape)
+    # Joint values copied over the K points by stacking (transpose: slices and adds), not
+    # broadcast (transpose: a reduce over the minor axis, a slow kernel on XLA:CPU).
+    copies = lambda v: jnp.stack([jnp.broadcast_to(v, lead)] * k, axis=-1)  # noqa: E731
+    cols = {}
+    for f in range(chain.n_frames):
+        j = int(chain.q_index[f])
+        if j < 0 or not mask[:, j].any():
+            continue
+        z = [copies(_lincomb(comps[f][i][:3], axes[f])) for i in range(3)]
+        if chain.joint_types[f] in _ROTARY:
+            lever = [points[i] - copies(comps[f][i][3]) for i in range(3)]
+            col = [z[(i + 1) % 3] * lever[(i + 2) % 3] - z[(i + 2) % 3] * lever[(i + 1) % 3]
+                   for i in range(3)]
+        else:
+            col = [jnp.broadcast_to(z[i], jnp.broadcast_shapes(z[i].shape, points[i].shape))
+                   for i in range(3)]
+        if not mask[:, j].all():
+            col = [c * jnp.asarray(mask[:, j], c.dtype) for c in col]
+        cols[j] = tuple(col)
+    return cols
 
 
 def _frame_jacobian(chain: Chain, q, frame: int, point, base):
