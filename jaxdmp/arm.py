@@ -311,26 +311,26 @@ class ControlKinematics(NamedTuple):
     (3-tuples of (...)-shaped arrays, x, y, z): the controller's step differentiates through
     them, and slices of stacked (..., 3) or (..., 4, 4) arrays would each become a pad of the
     whole array in the backward pass (slow on XLA:CPU; see `kinematics._pose_components`).
+    Jacobians come as columns, {joint index j: 3-tuple of arrays} (the rows of column j),
+    so that the controller's products with them are element-wise (as batched matrix
+    products they ran as small-dot kernels, XLA:CPU's slowest in the step).
 
     Attributes:
         x: end-effector (tool) point, 3-tuple of (...), m.
-        ee_jacobian: (..., 3, dof) its linear Jacobian.
+        ee_columns: its linear Jacobian as columns of (...) arrays (see above).
         a, b: link capsule endpoints, 3-tuples of (..., L), m.
         radius: (..., L) link capsule radii, m.
-        point_jacobians: points on the links ((..., L, 3) or a 3-tuple of (..., L)) ->
-            (..., L, 3, dof) linear Jacobians.
-        point_columns: None, or points on the links (3-tuple of (..., L)) -> their linear
-            Jacobians as component columns ({dof index: 3-tuple of (..., L)},
-            `kinematics._point_jacobian_columns`; joints that move none of them left out).
+        point_columns: points on the links (3-tuple of (..., L), m) -> their linear
+            Jacobians as columns of (..., L) arrays. Columns that are zero for every point
+            (joints below all of them) may be left out.
     """
 
     x: tuple
-    ee_jacobian: jax.Array
+    ee_columns: dict
     a: tuple
     b: tuple
     radius: jax.Array
-    point_jacobians: Callable
-    point_columns: Callable | None = None
+    point_columns: Callable
 
     @property
     def capsules(self) -> Capsule:
@@ -338,31 +338,42 @@ class ControlKinematics(NamedTuple):
         return Capsule(jnp.stack(self.a, axis=-1), jnp.stack(self.b, axis=-1), self.radius)
 
 
-def _controller_kinematics(arm, q, base) -> ControlKinematics:
+def _columns(jac) -> dict:
+    """(..., 3, dof) -> {j: 3-tuple of (...)}: a Jacobian's columns as components."""
+    return {j: tuple(jac[..., i, j] for i in range(3)) for j in range(jac.shape[-1])}
+
+
+def _controller_fk(arm: Arm, q, base):
+    """An Arm's FK as `_pose_components` lists [f][row][col] of (...) arrays."""
+    q, base = _prepare_arm(arm, q, base)
+    return _fk(arm.chain, q, _base(arm, base, q.dtype), components=True)
+
+
+def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
     """`ControlKinematics` of any arm at q (..., dof), base None or (..., 4, 4).
 
-    For an `Arm`: the FK on components (`_fk(..., components=True)`), the capsules and the
-    end-effector point built from them, point Jacobians straight from the joint axes
-    (z_j x (p - o_j); no link Jacobians). Other arms: their `kinematics`, split, and shifted
-    link Jacobians."""
+    For an `Arm`: the FK on components (`_fk(..., components=True)`; or `comps`, its result
+    computed by the caller), the capsules and the end-effector point built from them, point
+    Jacobians straight from the joint axes (z_j x (p - o_j); no link Jacobians). Other arms:
+    their `kinematics`, split, and shifted link Jacobians."""
     if not isinstance(arm, Arm):
         kin = arm.kinematics(q, base)
         jv, jw = kin.link_jacobians[..., :3, :], kin.link_jacobians[..., 3:, :]
         origin = kin.link_poses[..., :3, 3]
-        stacked = lambda p: jnp.stack(p, -1) if isinstance(p, tuple) else p  # noqa: E731
         split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
         return ControlKinematics(
-            split(kin.ee_pose[..., :3, 3]), kin.ee_jacobian[..., :3, :], split(kin.capsules.a),
-            split(kin.capsules.b), kin.capsules.radius,
-            lambda points: _shifted_jacobian(jv, jw, stacked(points) - origin))
-    q, base = _prepare_arm(arm, q, base)
-    dtype = q.dtype
-    comps = _fk(arm.chain, q, _base(arm, base, dtype), components=True)  # [f][row][col]
+            split(kin.ee_pose[..., :3, 3]), _columns(kin.ee_jacobian[..., :3, :]),
+            split(kin.capsules.a), split(kin.capsules.b), kin.capsules.radius,
+            lambda points: _columns(_shifted_jacobian(jv, jw, jnp.stack(points, -1) - origin)))
+    if comps is None:
+        comps = _controller_fk(arm, q, base)
+    dtype = comps[0][0][0].dtype
     tool = _concrete_or_array(arm.tool, dtype)
     ee = comps[arm.ee_frame]
     x = tuple(_lincomb(ee[i], tool[:, 3]) for i in range(3))  # (T_ee tool)[:3, 3]
-    ee_jac = _jacobians(arm.chain, comps, (arm.ee_frame,), tuple(v[..., None] for v in x),
-                        linear_only=True)[..., 0, :, :]
+    ee_cols = _point_jacobian_columns(arm.chain, comps, (arm.ee_frame,),
+                                      tuple(v[..., None] for v in x))
+    ee_cols = {j: tuple(v[..., 0] for v in col) for j, col in ee_cols.items()}
     local = _cast_capsule(arm.local_capsules, dtype)
     la, lb = (_concrete_or_array(v, dtype) for v in (local.a, local.b))
     ends = [tuple(jnp.stack([_lincomb(comps[f][i], (*e[k], 1))  # T_f applied to e[k]
@@ -370,8 +381,7 @@ def _controller_kinematics(arm, q, base) -> ControlKinematics:
                   for i in range(3)) for e in (la, lb)]
     radius = jnp.broadcast_to(local.radius, ends[0][0].shape)
     return ControlKinematics(
-        x, ee_jac, ends[0], ends[1], radius,
-        lambda points: _jacobians(arm.chain, comps, arm.link_frames, points, linear_only=True),
+        x, ee_cols, ends[0], ends[1], radius,
         lambda points: _point_jacobian_columns(arm.chain, comps, arm.link_frames, points))
 
 

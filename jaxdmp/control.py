@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxdmp import _checks
 from jaxdmp._fusion import materialize
-from jaxdmp.arm import _controller_kinematics
+from jaxdmp.arm import Arm, _controller_fk, _controller_kinematics
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
 from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
 from jaxdmp.geometry import (
@@ -36,6 +36,7 @@ from jaxdmp.geometry import (
     _inverse_length_sq,
     _nearest_components,
     _point_axis,
+    _sphere_selection,
     _tiny_length,
 )
 from jaxdmp.monitor import Obstacles
@@ -156,17 +157,9 @@ class StepRecord(NamedTuple):
 
 
 def _solve_spd3(m, b, shift=0.0):
-    """(m + shift I)^-1 b for symmetric positive definite 3x3 m + shift I, m (..., 3, 3),
-    b (..., 3): adjugate form, fusable and exact enough for DLS (eigenvalues >= lambda^2).
-    The shift is added here, inside the fused solve, not as a separate (..., 3, 3) kernel."""
-    entries = (m[..., 0, 0], m[..., 0, 1], m[..., 0, 2], m[..., 1, 1], m[..., 1, 2], m[..., 2, 2])
-    return jnp.stack(_solve_spd3_entries(entries, (b[..., 0], b[..., 1], b[..., 2]), shift),
-                     axis=-1)
-
-
-def _solve_spd3_entries(m, b, shift=0.0):
-    """`_solve_spd3` on components: m the upper triangle (m00, m01, m02, m11, m12, m22),
-    b a 3-tuple, each (...). Returns a 3-tuple."""
+    """(m + shift I)^-1 b for symmetric positive definite 3x3 m + shift I: m its upper
+    triangle (m00, m01, m02, m11, m12, m22), b a 3-tuple, each (...); returns a 3-tuple.
+    Adjugate form, element-wise and exact enough for DLS (eigenvalues >= lambda^2)."""
     a, bb, c = m[0] + shift, m[1], m[2]
     d, e, f = m[3] + shift, m[4], m[5] + shift
     c00, c01, c02 = d * f - e * e, c * e - bb * f, bb * e - c * d
@@ -179,40 +172,42 @@ def _solve_spd3_entries(m, b, shift=0.0):
             (c02 * x0 + c12 * x1 + c22 * x2) * inv)
 
 
-def _dls(jac, xdot, damping, sum_links=False):
-    """Damped least squares J^T (J J^T + lambda^2 I)^-1 xdot; jac (..., 3, dof).
-
-    `sum_links` (static): jac is (..., L, 3, dof) and the (..., L, dof) results are summed
-    over L by adds of its slices. XLA:CPU runs a reduce over that axis as a library call
-    (the sum by adds: arm forward -5%, its gradient unchanged); one dot that contracts L
-    together with the task rows was slower still."""
-    jjt = jnp.einsum("...in,...jn->...ij", jac, jac)
-    out = jnp.einsum("...in,...i->...n", jac, _solve_spd3(jjt, xdot, damping**2))
-    return sum(jax.lax.unstack(out, axis=-2)) if sum_links else out
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
-def _link_dls(cols, u, damping, dof):
-    """sum over the links l of J_l^T (J_l J_l^T + lambda^2 I)^-1 u_l, from the links' point
-    Jacobians as component columns ({j: 3-tuple of (..., L)}, `point_columns`) and u a
-    3-tuple of (..., L). Returns (..., dof).
+def _jjt(cols):
+    """J J^T (its upper triangle, 6 arrays) from J's columns {j: 3-tuple of arrays}."""
+    return tuple(sum(col[a] * col[b] for col in cols.values()) for a, b in _UPPER)
 
-    Element-wise on (..., L) arrays: J J^T and J^T y as batched (..., L, 3, dof) products
-    ran as small matrix-product kernels, the slowest of the step (forward and reverse).
-    The columns and the solutions y are each read by several kernels: computed once."""
-    cols = {j: tuple(materialize(c) for c in col) for j, col in cols.items()}
-    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    m = tuple(sum(col[a] * col[b] for col in cols.values()) for a, b in pairs)
-    y = tuple(materialize(v) for v in _solve_spd3_entries(m, u, damping**2))
-    lead = y[0].shape[:-1]
+
+def _times(cols, qd):
+    """J qd (3-tuple) from J's columns and qd, a list of dof (...) arrays."""
+    return tuple(sum(col[i] * qd[j] for j, col in cols.items()) for i in range(3))
+
+
+def _dls(cols, xdot, damping, dof, jjt=None, sum_links=False):
+    """Damped least squares J^T (J J^T + lambda^2 I)^-1 xdot, J as columns
+    ({j: 3-tuple of (...)}, missing columns zero), xdot a 3-tuple of (...): a list of dof
+    (...) arrays. `jjt`: `_jjt(cols)`, when the caller has it.
+
+    `sum_links` (static): the arrays are (..., L), one task per link (the whole-arm
+    avoidance), and the result is summed over L by adds (a reduce over L is a library
+    call on XLA:CPU). Element-wise throughout: as batched (..., 3, dof) matrix products,
+    J J^T and J^T y were the step's slowest kernels (small dots), forward and reverse; the
+    entries of J J^T and the solutions y, read by several kernels each, are computed once."""
+    if jjt is None:
+        jjt = tuple(materialize(v) for v in _jjt(cols))
+    y = tuple(materialize(v) for v in _solve_spd3(jjt, xdot, damping**2))
+    zero = jnp.zeros_like(y[0][..., 0] if sum_links else y[0])
     out = []
     for j in range(dof):
         if j not in cols:
-            out.append(jnp.zeros(lead, y[0].dtype))
+            out.append(zero)
             continue
         w = cols[j]
         r = w[0] * y[0] + w[1] * y[1] + w[2] * y[2]
-        out.append(sum(jax.lax.unstack(r, axis=-1)))
-    return jnp.stack(out, axis=-1)
+        out.append(sum(jax.lax.unstack(r, axis=-1)) if sum_links else r)
+    return out
 
 
 def _obstacles_for_arms(obs: Obstacles, caps: Capsule, other_arms: bool):
@@ -347,8 +342,28 @@ def _turn_components(v, accel, dt):
     return tuple(jnp.where(ok, v[i] * c + accel[i] * sn, v[i]) for i in range(3))
 
 
+def _spheres_only(obs: Obstacles, config: ControlConfig, n_arms: int) -> bool:
+    """The links' obstacles are all spheres (no other arms' links among them): the
+    point-segment kernels serve (static)."""
+    return obs.spheres and not (config.other_arms and n_arms > 1)
+
+
+def _arm_prelude(arm, q, obs: Obstacles, base, config: ControlConfig):
+    """What `arm_step` computes first from q alone, for an `Arm` (None for other arms): the
+    FK components and, for sphere obstacles, the links' nearest-sphere selection (else
+    None). A rollout's gradient need not recompute them (see `rollout._rollout`)."""
+    if not isinstance(arm, Arm):
+        return None
+    comps = _controller_fk(arm, q, base)
+    kin = _controller_kinematics(arm, q, base, comps)
+    if not _spheres_only(obs, config, kin.radius.shape[-2]):
+        return comps, None
+    caps, mask = _obstacles_for_arms(obs, kin.capsules, config.other_arms)
+    return comps, _sphere_selection(kin.capsules, caps, mask[..., None, :])
+
+
 def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles, base, dt,
-             config: ControlConfig):
+             config: ControlConfig, prelude=None):
     """One closed-loop step of A arms per scene.
 
     Args:
@@ -360,11 +375,14 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         obs: Obstacles (..., O).
         base: (..., A, 4, 4) base poses or None.
         dt: step, s.
+        prelude: None, or `_arm_prelude(arm, state.q, obs, base, config)` computed by the
+            caller (a rollout computes it outside the step's rematerialised part).
 
     Returns:
         (new ArmState, StepRecord).
     """
-    kin = _controller_kinematics(arm, state.q, base)  # component arrays, see its docstring
+    comps, selection = (None, None) if prelude is None else prelude
+    kin = _controller_kinematics(arm, state.q, base, comps)  # component arrays (docstring)
     dtype = kin.radius.dtype
     x = jnp.stack(kin.x, axis=-1)
     links = kin.capsules
@@ -384,14 +402,18 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
     _, vdot, _ = _acceleration(dmp, dstate, goal, x0, 0.0)
     v_des = _turn(state.v, field / tau, dt) + dt * vdot
-    jac = kin.ee_jacobian
-    qdot = _dls(jac, v_des / tau, config.damping)
+    dof = state.q.shape[-1]
+    # Joint space on per-joint (..., A) arrays: J's columns, every product element-wise.
+    ee = {j: tuple(materialize(v) for v in col) for j, col in kin.ee_columns.items()}
+    ee_jjt = tuple(materialize(v) for v in _jjt(ee))  # both of its solves read it
+    qdot = _dls(ee, split(v_des / tau), config.damping, dof, ee_jjt)
 
     # Every link against its nearest obstacle: the clearance, and the whole-arm avoidance.
     # Spheres alone (no other arms' links among the obstacles): point-segment kernels.
-    spheres = obs.spheres and not (config.other_arms and kin.radius.shape[-2] > 1)
+    spheres = _spheres_only(obs, config, kin.radius.shape[-2])
     _, valid, (d, c, _, normal) = _nearest_components(
-        links, caps, mask[..., None, :], spheres, (kin.a, kin.b))  # (..., A, L) each
+        links, caps, mask[..., None, :], spheres, (kin.a, kin.b),
+        selection)  # (..., A, L) each
     if config.whole_arm:
         margin, rep = ga.margin[..., None], ga.repulsion[..., None]
         push = rep * _ramp((margin - d) / margin) * valid
@@ -399,33 +421,34 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # search: stacked (..., 3) results would transpose to pads, and a broadcast push
         # to a reduce, in reverse mode (both slow kernels on XLA:CPU).
         u = tuple(materialize(-normal[i] * push) for i in range(3))
-        if kin.point_columns is not None:  # point Jacobians of c on its link as columns
-            q_avoid = _link_dls(kin.point_columns(c), u, config.damping, state.q.shape[-1])
-        else:  # (..., A, L, 3, dof) point Jacobians
-            q_avoid = _dls(kin.point_jacobians(c), jnp.stack(u, axis=-1), config.damping,
-                           sum_links=True)  # (..., A, dof)
+        # Point Jacobians of c on its link, computed once (several kernels read each).
+        jc = {j: tuple(materialize(v) for v in col) for j, col in kin.point_columns(c).items()}
+        q_avoid = _dls(jc, u, config.damping, dof, sum_links=True)
         # Null space of the end-effector task: N q = q - J+ (J q).
-        q_avoid = q_avoid - _dls(jac, jnp.einsum("...in,...n->...i", jac, q_avoid),
-                                 config.null_damping)
-        qdot = qdot + q_avoid
+        back = _dls(ee, _times(ee, q_avoid), config.null_damping, dof, ee_jjt)
+        qdot = [qdot[j] + q_avoid[j] - back[j] for j in range(dof)]
 
     # Joint limits: velocity by uniform scaling (keeps the direction), positions by clamping.
     qd_max = jnp.asarray(arm.qd_max, dtype)
-    # Written out: a max over the joints is a library call (forward), the scale's broadcast
-    # over them a reduce (reverse; its copies by stacking transpose to fused adds).
-    r = jnp.abs(qdot) / qd_max
-    ratio = r[..., 0]
-    for j in range(1, r.shape[-1]):
-        ratio = jnp.maximum(ratio, r[..., j])
+    ratio = jnp.abs(qdot[0]) / qd_max[0]
+    for j in range(1, dof):
+        ratio = jnp.maximum(ratio, jnp.abs(qdot[j]) / qd_max[j])
     scale = 1.0 / jnp.maximum(ratio, 1.0)
-    qdot = qdot * jnp.stack([scale] * qdot.shape[-1], axis=-1)
-    q_next = state.q + dt * qdot
-    limited = jnp.asarray(arm.limited)
-    q_next = jnp.where(limited, jnp.clip(q_next, jnp.asarray(arm.q_lower, dtype),
-                                         jnp.asarray(arm.q_upper, dtype)), q_next)
-    qdot = (q_next - state.q) / dt
+    q = [state.q[..., j] for j in range(dof)]
+    limited = np.asarray(arm.limited) if _checks.is_concrete(arm.limited) else None
+    lower, upper = jnp.asarray(arm.q_lower, dtype), jnp.asarray(arm.q_upper, dtype)
+    q_next = []
+    for j in range(dof):
+        qn = q[j] + dt * (qdot[j] * scale)
+        if limited is None:
+            qn = jnp.where(jnp.asarray(arm.limited)[j], jnp.clip(qn, lower[j], upper[j]), qn)
+        elif limited[j]:
+            qn = jnp.clip(qn, lower[j], upper[j])
+        q_next.append(qn)
+    qdot = [(q_next[j] - q[j]) / dt for j in range(dof)]
     # Closed loop: the DMP continues from the velocity the arm really has.
-    v = tau * jnp.einsum("...in,...n->...i", jac, qdot)
+    v = tau * jnp.stack(_times(ee, qdot), axis=-1)
+    q_next, qdot = jnp.stack(q_next, axis=-1), jnp.stack(qdot, axis=-1)
     s = state.s * jnp.exp(-dmp.alpha * dt / dmp.tau)
     x_next = x + dt * v / tau  # first-order prediction for the record; FK gives it exactly
     clearance = jnp.minimum(jnp.min(d, axis=-1), jnp.min(ee_dist, axis=-1))

@@ -144,7 +144,9 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False
     `by_adds` (static): the sum over the obstacles as adds of their terms (capacities up to
     `_COPY_LIMIT`) instead of one reduce. XLA:CPU runs the reduce as a library call, which
     the batched arm step (1024 arms) feels (forward -5% with adds), while the point
-    rollout (8192 points) ran 25-33% slower with adds: callers choose."""
+    rollout (8192 points) ran 25-33% slower with adds: callers choose. With `by_adds`, the
+    per-obstacle weight is also computed once for the n sums (`materialize`; the point
+    rollout ran 5% slower with it)."""
     n = len(v)
     tiny = _tiny(jnp.result_type(v[0]))
     tiny_sq = tiny * tiny
@@ -175,8 +177,7 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False
     if mask is not None:
         keep = keep & mask
     weight = jnp.where(keep, weight, 0.0)
-    if by_adds:
-        # Read by the n sums: computed once (the batched arm step: forward -10%).
+    if by_adds:  # read by the n sums: computed once (the arm step: forward -10%)
         weight = materialize(weight)
     scale = -gamma * speed[..., 0]
     if by_adds and 0 < n_o <= _COPY_LIMIT:

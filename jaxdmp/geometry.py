@@ -460,7 +460,8 @@ def _nearest(x: Capsule, y: Capsule, mask, spheres: bool = False) -> Nearest:
     return Nearest(index, _stacked(sep), valid)
 
 
-def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_parts=None):
+def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_parts=None,
+                        selection=None):
     """`_nearest` with the winners' separations left as component arrays: (index, valid,
     (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple)).
 
@@ -468,9 +469,10 @@ def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_p
     point-segment kernels serve (the caller guarantees it; y.b is not read).
     `x_parts`: None, or x's endpoints (a, b) as 3-tuples of component arrays, which the
     exact separations then read (x is still read by the selection, without derivatives):
-    a caller that differentiates through x gets its cotangents as components (no pads)."""
+    a caller that differentiates through x gets its cotangents as components (no pads).
+    `selection` (spheres only): `_sphere_selection(x, y, mask)`, computed by the caller."""
     if spheres:
-        return _nearest_spheres(x, y, mask, x_parts)
+        return _nearest_spheres(x, y, mask, x_parts, selection)
     index, valid, win = _nearest_candidates(x, y, mask)
     lead, n_x = index.shape[:-1], x.radius.shape[-1]
     if x_parts is None:
@@ -593,15 +595,14 @@ def _sphere_separation_jvp(primals, tangents):
 _sphere_separation_components.defjvp(_sphere_separation_jvp, symbolic_zeros=True)
 
 
-def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None):
-    """`_nearest_components` for spheres y (..., M): the nearest by point-segment distances
-    (~4x cheaper than the segment-segment kernel), the winners' centres and radii carried
-    through the argmin tournament (a one-hot product or a gather cost more than the whole
-    selection), and their exact separations by `_sphere_separation_components`."""
+def _sphere_selection(x: Capsule, y: Capsule, mask):
+    """The selection half of `_nearest_spheres`: per x capsule the index of the nearest
+    sphere of y (values only: x is not differentiated), whether one exists, and the
+    winners' centres and radii (3-tuple + 1 of (..., N), differentiable in y)."""
     sg = jax.lax.stop_gradient
-    p = tuple(v[..., :, None] for v in _split(x.a))  # (..., N, 1)
-    d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
-    c = tuple(v[..., None, :] for v in _split(y.a))  # (..., 1, M)
+    p = tuple(sg(v)[..., :, None] for v in _split(x.a))  # (..., N, 1)
+    d = tuple(sg(x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
+    c = tuple(v[..., None, :] for v in _split(sg(y.a)))  # (..., 1, M)
     _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, _inverse_length_sq(d))
     # x's radius is the same for every candidate of a row: left out of the comparison.
     d_all = sg(jnp.sqrt(_dot(g, g)) - y.radius[..., None, :])
@@ -612,7 +613,16 @@ def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None):
     index, d_min, win = _argmin_last(d_all, rows)  # (..., N)
     # Each read by several kernels: computed once (forward -10% with the two below).
     valid = jnp.isfinite(materialize(d_min))
-    win = tuple(materialize(v) for v in win)
+    return index, valid, tuple(materialize(v) for v in win)
+
+
+def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None, selection=None):
+    """`_nearest_components` for spheres y (..., M): the nearest by point-segment distances
+    (~4x cheaper than the segment-segment kernel), the winners' centres and radii carried
+    through the argmin tournament (a one-hot product or a gather cost more than the whole
+    selection), and their exact separations by `_sphere_separation_components`.
+    `selection`: `_sphere_selection(x, y, mask)`, when the caller has it."""
+    index, valid, win = _sphere_selection(x, y, mask) if selection is None else selection
     p1, q1 = (_split(x.a), _split(x.b)) if x_parts is None else x_parts
     shape = jnp.broadcast_shapes(x.radius.shape, index.shape)
     p1, q1 = (tuple(jnp.broadcast_to(v, shape) for v in e) for e in (p1, q1))

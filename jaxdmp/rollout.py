@@ -18,10 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
+from jaxdmp.arm import Arm
 from jaxdmp.control import (
     ArmState,
     ControlConfig,
     Gains,
+    _arm_prelude,
     _components,
     _point_step_components,
     arm_step,
@@ -151,10 +153,19 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
             world = obs  # loop-invariant: XLA hoists everything that depends only on it
         else:
             world = _moved(obs, sc.obstacle_velocity, t)
-        new, rec = arm_step(arm, dmp, g, state, goal, x0, world, sc.base, dt, config)
+        if split:
+            step = jax.checkpoint(lambda st, gl, wd, pre: arm_step(
+                arm, dmp, g, st, gl, x0, wd, sc.base, dt, config, pre), prevent_cse=False)
+            new, rec = step(state, goal, world, _arm_prelude(arm, state.q, world, sc.base, config))
+        else:
+            new, rec = arm_step(arm, dmp, g, state, goal, x0, world, sc.base, dt, config)
         return (new, goal), (rec, jnp.broadcast_to(goal, rec.x.shape))
 
-    if config.remat:
+    # With remat, the FK and the nearest-sphere selection stay outside the recomputed part
+    # of the step: its inputs (saved per step) carry their results, so the backward pass
+    # recomputes neither (the FK's own derivative rule keeps what it needs; gradient -2-4%).
+    split = config.remat and isinstance(arm, Arm)
+    if config.remat and not split:
         # prevent_cse=False: safe inside scan (JAX docs), and it keeps the forward pass free
         # of the optimisation barriers that made it 1.5x slower.
         body = jax.checkpoint(body, prevent_cse=False)

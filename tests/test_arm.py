@@ -131,11 +131,21 @@ def test_point_jacobian_matches_autodiff(gen3):
         jaxdmp.point_jacobian(k, 1.0, points[:, 0])
 
 
+def dense(cols, shape):
+    """{j: 3-tuple of (...)} -> (..., 3, dof), zeros for the columns left out."""
+    out = np.zeros(shape)
+    for j, col in cols.items():
+        for i in range(3):
+            out[..., i, j] = np.broadcast_to(np.asarray(col[i]), shape[:-2])
+    return out
+
+
 def test_controller_point_jacobians_match_autodiff(gen3, functional):
-    """The controller's point Jacobians (from the joint axes for an Arm, from shifted link
-    Jacobians for a FunctionalArm) against jacfwd of the points fixed on their links; its
-    component kinematics (tool point, EE Jacobian, capsules; with a tool offset, and with
-    the arm traced under jit) against the arm's stacked kinematics."""
+    """The controller's point Jacobians (columns from the joint axes for an Arm, from
+    shifted link Jacobians for a FunctionalArm) against jacfwd of the points fixed on their
+    links; its component kinematics (tool point, EE Jacobian columns, capsules; with a tool
+    offset, and with the arm traced under jit) against the arm's stacked kinematics.
+    Columns left out must be zero in the reference."""
     q = jnp.asarray(random_q(2, seed=5))
     base = np.eye(4)
     base[:3, 3] = [0.2, -0.1, 0.3]
@@ -155,15 +165,16 @@ def test_controller_point_jacobians_match_autodiff(gen3, functional):
     for model in (gen3, functional, tooled):
         ck = arm_mod._controller_kinematics(model, q, base)
         full = model.kinematics(q, base)  # checked against pytorch-kinematics elsewhere
-        np.testing.assert_allclose(ck.ee_jacobian, full.ee_jacobian[..., :3, :], atol=1e-12)
+        np.testing.assert_allclose(dense(ck.ee_columns, full.ee_jacobian[..., :3, :].shape),
+                                   full.ee_jacobian[..., :3, :], atol=1e-12)
         np.testing.assert_allclose(jnp.stack(ck.x, -1), full.ee_pose[..., :3, 3], atol=1e-12)
         for name in ("a", "b"):
             np.testing.assert_allclose(jnp.stack(getattr(ck, name), -1),
                                        getattr(full.capsules, name), atol=1e-12)
         np.testing.assert_allclose(ck.radius, full.capsules.radius, atol=0)
-        np.testing.assert_allclose(ck.point_jacobians(points), expected, atol=1e-12)
         comps = tuple(points[..., i] for i in range(3))  # component form, as the step uses
-        np.testing.assert_allclose(ck.point_jacobians(comps), expected, atol=1e-12)
+        cols = ck.point_columns(comps)
+        np.testing.assert_allclose(dense(cols, expected.shape), expected, atol=1e-12)
 
 
 def test_functional_arm_matches_arm(gen3, functional):

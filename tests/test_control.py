@@ -358,6 +358,40 @@ def test_sphere_fast_path_matches_the_capsule_kernels(arm):
     np.testing.assert_allclose(g_fast, g_slow, rtol=1e-7, atol=1e-10)
 
 
+def test_remat_split_matches_the_plain_scan(arm):
+    """With remat (the default), the rollout keeps the FK and the nearest-sphere selection
+    outside the recomputed part of each step (`control._arm_prelude`); without remat the
+    scan differentiates the plain step. Same trajectory, same gradients with respect to the
+    gains and the obstacles' centres, for sphere and capsule obstacles (float64)."""
+    rng = np.random.default_rng(8)
+    q0 = (Q0 + rng.normal(0, 0.1, (2, 1, 7)))
+    x0 = np.asarray(arm.kinematics(jnp.asarray(q0)).ee_pose[..., :3, 3])
+    centres = x0[:, :, None, :] + rng.uniform(-0.2, 0.2, (2, 1, 3, 3))
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    for spheres in (True, False):
+        obs = dataclasses.replace(
+            obstacles(jaxdmp.sphere(centres[:, 0], np.full((2, 3), 0.06))), spheres=spheres)
+
+        def loss(theta, c, remat, obs=obs):
+            g = dataclasses.replace(gains(), gamma=theta[0], beta=theta[1])
+            o = dataclasses.replace(obs, capsules=jaxdmp.Capsule(c, c, obs.capsules.radius))
+            tr = _rollout(arm, dmp, g, scenario(q0, x0 + 0.1, o), 10, ARM_DT,
+                          ControlConfig(whole_arm=True, remat=remat), None, None)
+            return jnp.sum(tr.x[-1] ** 2) + jnp.sum(jax.nn.softplus(-tr.clearance / 0.01)), tr
+
+        args = (jnp.asarray([35.0, 6.0]), jnp.asarray(obs.capsules.a))
+        (v1, t1), g1 = jax.jit(jax.value_and_grad(lambda *a: loss(*a, True), argnums=(0, 1),
+                                                  has_aux=True))(*args)
+        (v2, t2), g2 = jax.jit(jax.value_and_grad(lambda *a: loss(*a, False), argnums=(0, 1),
+                                                  has_aux=True))(*args)
+        for f in ("q", "x", "clearance", "field"):
+            np.testing.assert_allclose(getattr(t1, f), getattr(t2, f), atol=1e-12, err_msg=f)
+        np.testing.assert_allclose(v1, v2, rtol=1e-12)
+        for a, b in zip(g1, g2):
+            assert np.all(np.isfinite(a)) and float(np.abs(a).max()) > 0
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
 def test_bad_rollout_input(arm):
     dmp = jaxdmp.dmp_params(dim=3)
     obs = sphere_obstacles([[0.0, 0.0, 0.0]], [0.1])
@@ -407,27 +441,40 @@ def test_goal_filter_removes_the_acceleration_jump():
 
 
 def test_damped_least_squares_against_numpy_including_singular_and_summed():
-    """`_dls` (the damping added inside the adjugate solve, the per-link sum by adds) against
-    NumPy's J^T (J J^T + lambda^2 I)^-1 xdot, on random, rank-deficient and zero Jacobians,
-    and summed over a link axis; gradients by finite differences."""
+    """`_dls` on Jacobian columns (the damping added inside the adjugate solve, missing
+    columns as zeros, the per-link sum by adds) against NumPy's
+    J^T (J J^T + lambda^2 I)^-1 xdot, on random, rank-deficient and zero Jacobians, and
+    summed over a link axis; `_times` (J q) against NumPy; gradients by finite differences."""
     from jax.test_util import check_grads
 
-    from jaxdmp.control import _dls
+    from jaxdmp.control import _dls, _times
 
     rng = np.random.default_rng(4)
     jac = rng.normal(size=(6, 5, 3, 7))
     jac[0, 0] = 0.0  # zero Jacobian (a link at the base)
     jac[1, 2, 2] = jac[1, 2, 0]  # rank 2
     jac[2, 1, :, 3:] = 0.0  # joints that do not move the point
+    jac[..., 6] = 0.0  # a column left out of the columns below
     xdot = rng.normal(size=(6, 5, 3))
     lam = 0.05
     ref = np.einsum("...in,...i->...n", jac,
                     np.linalg.solve(jac @ np.swapaxes(jac, -1, -2) + lam**2 * np.eye(3),
                                     xdot[..., None])[..., 0])
-    got = np.asarray(jax.jit(lambda j, x: _dls(j, x, lam))(jac, xdot))
+
+    def cols_of(j):
+        return {n: tuple(j[..., i, n] for i in range(3)) for n in range(6)}
+
+    def dls(j, x, summed=False):
+        return jnp.stack(_dls(cols_of(j), tuple(x[..., i] for i in range(3)), lam, 7,
+                              sum_links=summed), axis=-1)
+
+    got = np.asarray(jax.jit(dls)(jac, xdot))
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
     np.testing.assert_array_equal(got[0, 0], 0.0)
-    summed = np.asarray(jax.jit(lambda j, x: _dls(j, x, lam, sum_links=True))(jac, xdot))
+    summed = np.asarray(jax.jit(lambda j, x: dls(j, x, True))(jac, xdot))
     np.testing.assert_allclose(summed, ref.sum(axis=-2), rtol=1e-10, atol=1e-12)
-    check_grads(lambda j, x: _dls(j, x, lam, sum_links=True), (jnp.asarray(jac[:2]),
-                jnp.asarray(xdot[:2])), order=1, modes=("fwd", "rev"), eps=1e-6)
+    qd = rng.normal(size=(6, 5, 7))
+    jq = jnp.stack(_times(cols_of(jnp.asarray(jac)), [qd[..., n] for n in range(7)]), -1)
+    np.testing.assert_allclose(jq, np.einsum("...in,...n->...i", jac, qd), rtol=1e-12)
+    check_grads(lambda j, x: dls(j, x, True), (jnp.asarray(jac[:2]), jnp.asarray(xdot[:2])),
+                order=1, modes=("fwd", "rev"), eps=1e-6)

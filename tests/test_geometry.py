@@ -600,3 +600,110 @@ def test_validation_skips_tracers():
     assert abs(float(f(0.5)) - (np.sqrt(3.0) - 0.6)) < 1e-12
     g = jax.grad(lambda r: jaxdmp.separation(x, jaxdmp.sphere(jnp.full(3, 2.0), r)).distance)
     assert float(g(0.5)) == -1.0
+
+
+def test_sphere_separation_jvp_second_order_and_radii():
+    """The sphere separation's written-out JVP (`_sphere_separation_components`): first
+    derivatives in every input, radii included, by finite differences (fwd and rev,
+    float64); second derivatives against autodiff of the plain formula (projection onto the
+    clamped axis, normalised offset); general positions and clamped ends."""
+    from jaxdmp.geometry import _sphere_separation_components
+
+    rng = np.random.default_rng(11)
+    p1, q1 = rng.normal(size=(2, 3, 6))
+    c = rng.normal(size=(3, 6))
+    c[:, 0] = p1[:, 0] - 0.7 * (q1[:, 0] - p1[:, 0])  # beyond the first end: s = 0
+    c[:, 1] = q1[:, 1] + 0.4 * (q1[:, 1] - p1[:, 1]) + 0.2  # beyond the second end
+    r1, r2 = rng.uniform(0.01, 0.2, (2, 6))
+    args = tuple(jnp.asarray(v) for v in (p1, q1, r1, c, r2))
+
+    def f(p1, q1, r1, c, r2):
+        d, px, py, n = _sphere_separation_components(tuple(p1), tuple(q1), r1, tuple(c), r2)
+        return d, jnp.stack(px), jnp.stack(py), jnp.stack(n)
+
+    def plain(p1, q1, r1, c, r2):
+        d1 = q1 - p1
+        s = jnp.clip(jnp.sum((c - p1) * d1, 0) / jnp.sum(d1 * d1, 0), 0.0, 1.0)
+        axis = p1 + s * d1
+        gap = jnp.linalg.norm(c - axis, axis=0)
+        n = (c - axis) / gap
+        return gap - r1 - r2, axis + r1 * n, c - r2 * n, n
+
+    check_grads(f, args, order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6, eps=1e-6)
+    weights = [jnp.asarray(rng.normal(size=np.shape(v))) for v in f(*args)]
+
+    def scalar(fn, *a):
+        return sum(jnp.sum(w * o) for w, o in zip(weights, fn(*a)))
+
+    for got, want in zip(jax.hessian(lambda *a: scalar(f, *a), argnums=(0, 1, 3))(*args),
+                         jax.hessian(lambda *a: scalar(plain, *a), argnums=(0, 1, 3))(*args)):
+        for g, w in zip(got, want):
+            np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-9)
+
+
+def test_perpendicular_unit_is_the_fallback_normal_of_a_point():
+    """`_perpendicular_unit(d)` = `_fallback_normal(d, 0)` (values and derivatives) on
+    random, tiny, zero and tied axes; a unit vector perpendicular to d (+z for d = 0)."""
+    from jaxdmp.geometry import _fallback_normal, _perpendicular_unit, _tiny_length
+
+    rng = np.random.default_rng(12)
+    d = rng.normal(size=(3, 400)) * rng.choice([1.0, 1e-4, 1e-12, 0.0], size=(1, 400))
+    d[:, :10] = 0.0
+    d[1:, 10:20] = 0.0
+    d[0, 20:30] = d[1, 20:30]  # |d0| = |d1|: the helper axis tie
+    d = tuple(jnp.asarray(v) for v in d)
+    tiny = _tiny_length(jnp.float64) ** 2
+    zero = jnp.zeros_like(d[0])
+
+    def reference(d):
+        return _fallback_normal(d, (zero, zero, zero), tiny)
+
+    got, want = _perpendicular_unit(d, tiny), reference(d)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    n = np.asarray(got)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=0), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(np.sum(n * np.asarray(d), axis=0), 0.0, atol=1e-12)
+    np.testing.assert_array_equal(n[:, :10], np.array([[0.0], [0.0], [1.0]]).repeat(10, 1))
+    t = tuple(jnp.asarray(rng.normal(size=400)) for _ in range(3))
+    jg = jax.jvp(lambda d: _perpendicular_unit(d, tiny), (d,), (t,))[1]
+    jw = jax.jvp(reference, (d,), (t,))[1]
+    np.testing.assert_allclose(np.asarray(jg), np.asarray(jw), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 5, 16])
+def test_argmin_tournament_carries_the_payload(m):
+    """`_argmin_last(d, payload)` against jnp.argmin and take_along_axis: ties keep the lower
+    index, rows of inf (no candidate) give index 0, odd sizes are padded."""
+    from jaxdmp.geometry import _argmin_last
+
+    rng = np.random.default_rng(m)
+    d = rng.integers(0, 4, size=(7, 3, m)).astype(float)  # many ties
+    d[0, 0] = np.inf
+    pay = tuple(rng.normal(size=(7, 3, m)) for _ in range(2))
+    idx, dmin, got = jax.jit(_argmin_last)(jnp.asarray(d), tuple(map(jnp.asarray, pay)))
+    want = np.argmin(d, axis=-1)
+    np.testing.assert_array_equal(idx, want)
+    np.testing.assert_array_equal(dmin, np.min(d, axis=-1))
+    for g, p in zip(got, pay):
+        np.testing.assert_array_equal(g, np.take_along_axis(p, want[..., None], -1)[..., 0])
+    idx2, dmin2 = _argmin_last(jnp.asarray(d))
+    np.testing.assert_array_equal(idx2, want)
+
+
+def test_materialize_is_the_identity_with_its_derivatives():
+    """`_fusion.materialize`: the same values (NaN stays NaN, inf stays inf) and derivatives
+    (first and second order, fwd and rev), with `like` a primal inside a JVP rule too."""
+    from jaxdmp._fusion import materialize
+
+    x = jnp.asarray([0.0, -1.5, 2.0, 1e30, -1e-30])
+    np.testing.assert_array_equal(materialize(x), x)
+    special = materialize(jnp.asarray([np.nan, np.inf, -np.inf]))
+    assert np.isnan(special[0]) and special[1] == np.inf and special[2] == -np.inf
+    check_grads(lambda v: materialize(jnp.sin(v)) * v, (x[:3],), order=2, modes=("fwd", "rev"))
+
+    @jax.custom_jvp
+    def cube(v):
+        return v**3
+
+    cube.defjvp(lambda p, t: (p[0] ** 3, materialize(3.0 * p[0] ** 2 * t[0], like=p[0])))
+    check_grads(cube, (x[:3],), order=1, modes=("fwd", "rev"))
