@@ -348,12 +348,10 @@ def _spheres_only(obs: Obstacles, config: ControlConfig, n_arms: int) -> bool:
     return obs.spheres and not (config.other_arms and n_arms > 1)
 
 
-def _arm_prelude(arm, q, obs: Obstacles, base, config: ControlConfig):
-    """What `arm_step` computes first from q alone, for an `Arm` (None for other arms): the
-    FK components and, for sphere obstacles, the links' nearest-sphere selection (else
-    None). A rollout's gradient need not recompute them (see `rollout._rollout`)."""
-    if not isinstance(arm, Arm):
-        return None
+def _arm_prelude(arm: Arm, q, obs: Obstacles, base, config: ControlConfig):
+    """What `arm_step` computes first from q alone, for an `Arm`: the FK components and,
+    for sphere obstacles, the links' nearest-sphere selection (else None). A rollout's
+    gradient need not recompute them (see `rollout._rollout`)."""
     comps = _controller_fk(arm, q, base)
     kin = _controller_kinematics(arm, q, base, comps)
     if not _spheres_only(obs, config, kin.radius.shape[-2]):
@@ -375,8 +373,9 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         obs: Obstacles (..., O).
         base: (..., A, 4, 4) base poses or None.
         dt: step, s.
-        prelude: None, or `_arm_prelude(arm, state.q, obs, base, config)` computed by the
-            caller (a rollout computes it outside the step's rematerialised part).
+        prelude: None, or (an `Arm` only) `_arm_prelude(arm, state.q, obs, base, config)`
+            computed by the caller (a rollout computes it outside the step's
+            rematerialised part).
 
     Returns:
         (new ArmState, StepRecord).

@@ -280,39 +280,30 @@ def _cross(u, v):
     return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
 
 
-def _fallback_normal(d1, d2, tiny_sq):
-    """A deterministic unit normal for when the axes meet: d1 x d2, else a perpendicular of d1
-    (or of d2), else +z. A cross product below its rounding floor counts as zero, so nearly
-    collinear axes get the perpendicular, never a direction made of rounding noise."""
-    zero, one = jnp.zeros_like(d1[0]), jnp.ones_like(d1[0])
-    ez = (zero, zero, one)
-    eps = jnp.finfo(jnp.result_type(d1[0])).eps
-    rel = (64.0 * eps) ** 2
-
-    def perpendicular(d):
-        # Cross with the coordinate axis least aligned with d (never parallel to it).
-        use_x = jnp.abs(d[0]) <= jnp.maximum(jnp.abs(d[1]), jnp.abs(d[2]))
-        helper = (jnp.where(use_x, one, zero), jnp.where(use_x, zero, one), zero)
-        return _cross(d, helper)
-
-    aa, ee = _dot(d1, d1), _dot(d2, d2)
-    use1 = aa > tiny_sq  # a perpendicular of the first axis, else of the second
-    d = tuple(jnp.where(use1, d1[i], d2[i]) for i in range(3))
-    n, _ = _unit_or(perpendicular(d), ez, jnp.maximum(rel * jnp.where(use1, aa, ee), tiny_sq))
-    n, _ = _unit_or(_cross(d1, d2), n, jnp.maximum(rel * aa * ee, tiny_sq))
-    return n
-
-
 def _perpendicular_unit(d, tiny_sq):
-    """`_fallback_normal(d, 0, tiny_sq)`: a unit perpendicular of d (+z for a zero d), the
-    normal of a point on the axis d (the cross product with a zero axis left out)."""
+    """A unit perpendicular of d (+z for a zero d): d crossed with the coordinate axis least
+    aligned with it (never parallel to it). A result below d's rounding floor counts as
+    zero. The normal of a point on the axis d (`_fallback_normal` with a zero second axis)."""
     zero, one = jnp.zeros_like(d[0]), jnp.ones_like(d[0])
     eps = jnp.finfo(jnp.result_type(d[0])).eps
-    # Cross with the coordinate axis least aligned with d: (0, d2, -d1) or (-d2, 0, d0).
+    # d x e_x = (0, d2, -d1), d x e_y = (-d2, 0, d0), written out.
     use_x = jnp.abs(d[0]) <= jnp.maximum(jnp.abs(d[1]), jnp.abs(d[2]))
     perp = (jnp.where(use_x, zero, -d[2]), jnp.where(use_x, d[2], zero),
             jnp.where(use_x, -d[1], d[0]))
     n, _ = _unit_or(perp, (zero, zero, one), jnp.maximum((64.0 * eps) ** 2 * _dot(d, d), tiny_sq))
+    return n
+
+
+def _fallback_normal(d1, d2, tiny_sq):
+    """A deterministic unit normal for when the axes meet: d1 x d2, else a perpendicular of d1
+    (or of d2), else +z. A cross product below its rounding floor counts as zero, so nearly
+    collinear axes get the perpendicular, never a direction made of rounding noise."""
+    eps = jnp.finfo(jnp.result_type(d1[0])).eps
+    aa, ee = _dot(d1, d1), _dot(d2, d2)
+    use1 = aa > tiny_sq  # a perpendicular of the first axis, else of the second
+    d = tuple(jnp.where(use1, d1[i], d2[i]) for i in range(3))
+    n, _ = _unit_or(_cross(d1, d2), _perpendicular_unit(d, tiny_sq),
+                    jnp.maximum((64.0 * eps) ** 2 * aa * ee, tiny_sq))
     return n
 
 
@@ -527,9 +518,7 @@ def _sphere_primal(p1, q1, r1, c, r2):
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     w = tuple(c[i] - p1[i] for i in range(3))
     inv_dd = _inverse_length_sq(d1)
-    t = _dot(w, d1) * inv_dd
-    s = jnp.clip(t, 0.0, 1.0)
-    diff = tuple(w[i] - s * d1[i] for i in range(3))  # axis point of x -> centre
+    s, diff = _off_axis(w, d1, inv_dd)  # diff: axis point of x -> centre
     vv = _dot(diff, diff)
     floor_sq = jnp.maximum((64.0 * eps * (_max_abs(p1) + _max_abs(c) + _max_abs(d1))) ** 2,
                            tiny_sq)
@@ -542,8 +531,8 @@ def _sphere_primal(p1, q1, r1, c, r2):
     distance = jnp.sqrt(vv) - r1 - r2
     px = tuple(p1[i] + s * d1[i] + r1 * normal[i] for i in range(3))
     py = tuple(c[i] - r2 * normal[i] for i in range(3))
-    inner = (t > 0.0) & (t < 1.0) & (inv_dd > 0.0)  # s moves with the inputs
-    return (distance, px, py, normal), (d1, w, inv_dd, t, s, ok, inv, normal, inner, fallback)
+    inner = (s > 0.0) & (s < 1.0)  # not clamped (a zero-length x has s = 0): s moves
+    return (distance, px, py, normal), (d1, w, inv_dd, s, ok, inv, normal, inner, fallback)
 
 
 @jax.custom_jvp
@@ -564,7 +553,7 @@ def _sphere_separation_jvp(primals, tangents):
     normal, where diff vanishes); the distance by n . (dc - (1 - s) dp1 - s dq1) - dr1 - dr2
     (envelope theorem: the s term is perpendicular to n). Shared terms are computed once
     (`materialize`), for the tangents here and for the cotangents in reverse mode."""
-    out, (d1, w, inv_dd, t, s, ok, inv, n, inner, fallback) = _sphere_primal(*primals)
+    out, (d1, w, inv_dd, s, ok, inv, n, inner, fallback) = _sphere_primal(*primals)
     dp1, dq1, dr1, dc, dr2 = tangents
     r1, r2 = primals[2], primals[4]
     zero = jnp.zeros_like(s)
@@ -573,7 +562,7 @@ def _sphere_separation_jvp(primals, tangents):
     keep = lambda v: materialize(v, like=s)  # noqa: E731
     dd1 = tuple(dq1[i] - dp1[i] for i in range(3))
     dw = tuple(dc[i] - dp1[i] for i in range(3))
-    ds = keep(jnp.where(inner, (_dot(dw, d1) + _dot(w, dd1) - 2.0 * t * _dot(d1, dd1))
+    ds = keep(jnp.where(inner, (_dot(dw, d1) + _dot(w, dd1) - 2.0 * s * _dot(d1, dd1))
                         * inv_dd, 0.0))
     da = tuple(keep(dp1[i] + s * dd1[i] + ds * d1[i]) for i in range(3))
     ddiff = tuple(dc[i] - da[i] for i in range(3))
@@ -600,9 +589,9 @@ def _sphere_selection(x: Capsule, y: Capsule, mask):
     sphere of y (values only: x is not differentiated), whether one exists, and the
     winners' centres and radii (3-tuple + 1 of (..., N), differentiable in y)."""
     sg = jax.lax.stop_gradient
-    p = tuple(sg(v)[..., :, None] for v in _split(x.a))  # (..., N, 1)
-    d = tuple(sg(x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
-    c = tuple(v[..., None, :] for v in _split(sg(y.a)))  # (..., 1, M)
+    p = tuple(v[..., :, None] for v in _split(x.a))  # (..., N, 1)
+    d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
+    c = tuple(v[..., None, :] for v in _split(y.a))  # (..., 1, M)
     _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, _inverse_length_sq(d))
     # x's radius is the same for every candidate of a row: left out of the comparison.
     d_all = sg(jnp.sqrt(_dot(g, g)) - y.radius[..., None, :])

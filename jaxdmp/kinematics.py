@@ -376,8 +376,8 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
         p = lambda f, r, c: comps[f][r][c]  # noqa: E731
         w, u = [], []  # per joint: angular and linear parts of dq_j times its twist
         for f in movable:
-            # Computed once: XLA:CPU would fuse the joint's whole cotangent (its share of
-            # every frame below) into the pad that assembles dq's (gradient -5%).
+            # Computed once, for its products with the twist (gradient -5% when added; within
+            # the noise once the step ran on columns).
             dqj = materialize(dq[..., chain.q_index[f]], like=comps[f][0][3])
             z = [_lincomb([p(f, i, k) for k in range(3)], axes[f])
                  for i in range(3)]
@@ -556,14 +556,12 @@ def _take_static(x, index, axis: int):
                      axis=axis)
 
 
-def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=False):
-    """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`
-    (or given as a 3-tuple of (..., K) component arrays).
+def _jacobians(chain: Chain, poses, frames: Sequence[int], points):
+    """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`.
 
-    poses: (..., F, 4, 4) world poses from `_fk`, or their `_pose_components` (what the
-    controller passes). Column j is [z_j x (p - o_j); z_j] for a rotary joint, [z_j; 0] for a
-    prismatic one, zero for joints that do not move the frame.
-    `linear_only`: the linear rows alone, (..., K, 3, dof) (point Jacobians).
+    poses: (..., F, 4, 4) world poses from `_fk`. Column j is [z_j x (p - o_j); z_j] for a
+    rotary joint, [z_j; 0] for a prismatic one, zero for joints that do not move the frame.
+    (The controller takes its point Jacobians as columns: `_point_jacobian_columns`.)
 
     Built point by point on (..., dof) components: the joint axes z_j and origins o_j are
     shared by the K points, and broadcasting them over a K axis would make their cotangents
@@ -571,23 +569,15 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
     largest cost of a controller step's gradient); K explicit terms sum by fused adds.
     """
     movable = np.asarray([f for f in range(chain.n_frames) if chain.q_index[f] >= 0], int)
-    comps = poses if isinstance(poses, list) else None
-    dtype = comps[0][0][0].dtype if comps else poses.dtype
-    n_rows = 3 if linear_only else 6
-    if not isinstance(points, tuple):
-        points = tuple(points[..., i] for i in range(3))  # (..., K) each
+    dtype = poses.dtype
+    points = tuple(points[..., i] for i in range(3))  # (..., K) each
     if movable.size == 0:
-        return jnp.zeros((*points[0].shape, n_rows, 0), dtype)
+        return jnp.zeros((*points[0].shape, 6, 0), dtype)
     axes = _concrete_or_array(chain.axes, dtype)  # (F, 3)
     # Written out (no reduce over an axis of 3: XLA:CPU makes that a library call).
-    if comps:  # stacked over the joints: a stack's transpose is slices (fused)
-        z = [jnp.stack([_lincomb(comps[f][i][:3], axes[f]) for f in movable], axis=-1)
-             for i in range(3)]
-        origin = [jnp.stack([comps[f][i][3] for f in movable], axis=-1) for i in range(3)]
-    else:
-        joint_poses = _take_static(poses, movable, axis=-3)  # (..., dof, 4, 4)
-        z = [sum(joint_poses[..., i, k] * axes[movable, k] for k in range(3)) for i in range(3)]
-        origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
+    joint_poses = _take_static(poses, movable, axis=-3)  # (..., dof, 4, 4)
+    z = [sum(joint_poses[..., i, k] * axes[movable, k] for k in range(3)) for i in range(3)]
+    origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
     rotary = np.asarray([chain.joint_types[f] in _ROTARY for f in movable])
     mask = _ancestor_mask(chain, frames)  # (K, dof) static
     # One unstack per component, and each point copied over the joints by stacking: the
@@ -609,8 +599,7 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
             if pri.any():
                 row = row + pri.astype(dtype) * z[i]
             rows.append(row)
-        if not linear_only:
-            rows += [z[i] * rot.astype(dtype) for i in range(3)]
+        rows += [z[i] * rot.astype(dtype) for i in range(3)]
         shape = jnp.broadcast_shapes(*(r.shape for r in rows))
         per_point.append(jnp.stack([jnp.broadcast_to(r, shape) for r in rows], axis=-2))
     shape = jnp.broadcast_shapes(*(x.shape for x in per_point))
@@ -618,7 +607,7 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points, linear_only=F
 
 
 def _point_jacobian_columns(chain: Chain, comps, frames: Sequence[int], points):
-    """The linear point Jacobians of `_jacobians(..., linear_only=True)` as columns of
+    """The linear rows of `_jacobians` (point Jacobians) as columns of
     component arrays: {dof index j: (row 0, row 1, row 2)}, each (..., K), for the joints
     that move at least one of the K points (the others' columns are zero and left out).
 

@@ -163,7 +163,7 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
 
     # With remat, the FK and the nearest-sphere selection stay outside the recomputed part
     # of the step: its inputs (saved per step) carry their results, so the backward pass
-    # recomputes neither (the FK's own derivative rule keeps what it needs; gradient -2-4%).
+    # recomputes neither (the FK's own derivative rule keeps what it needs; gradient -5%).
     split = config.remat and isinstance(arm, Arm)
     if config.remat and not split:
         # prevent_cse=False: safe inside scan (JAX docs), and it keeps the forward pass free

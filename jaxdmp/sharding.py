@@ -93,8 +93,8 @@ def cpu_devices(n: int | None = None) -> int:
     gives each device its own slice of the scenario batch and its own stream of kernels,
     with no communication (scenarios never interact). Two devices per core beat one: while
     one stream waits on a kernel launch, the other computes (on the 2-core CI machine, 4
-    devices against 2: 1.3x for point DMPs, 1.1x for Gen3 arms; against one device 1.7-1.9x
-    and 1.9-2.7x, gradients 1.4-1.7x; `python -m benchmarks.rollouts`).
+    devices against 2: 1.3x for point DMPs, 1.0-1.1x for Gen3 arms; against one device 1.7-1.9x
+    and 1.8x, Gen3 gradients 1.2x; `python -m benchmarks.rollouts`).
 
     This is JAX's own `jax_num_cpu_devices` option, read when the CPU backend starts: call
     it before the process's first JAX computation. Returns n.

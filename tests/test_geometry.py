@@ -641,33 +641,31 @@ def test_sphere_separation_jvp_second_order_and_radii():
             np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-9)
 
 
-def test_perpendicular_unit_is_the_fallback_normal_of_a_point():
-    """`_perpendicular_unit(d)` = `_fallback_normal(d, 0)` (values and derivatives) on
-    random, tiny, zero and tied axes; a unit vector perpendicular to d (+z for d = 0)."""
-    from jaxdmp.geometry import _fallback_normal, _perpendicular_unit, _tiny_length
+def test_perpendicular_unit_against_numpy():
+    """`_perpendicular_unit(d)` (the fallback normal of a point on an axis) against NumPy:
+    d x e_x normalised where |d0| <= max(|d1|, |d2|), else d x e_y; +z for zero and tiny
+    axes (below the rounding floor); derivatives by finite differences where it is smooth."""
+    from jaxdmp.geometry import _perpendicular_unit, _tiny_length
 
     rng = np.random.default_rng(12)
-    d = rng.normal(size=(3, 400)) * rng.choice([1.0, 1e-4, 1e-12, 0.0], size=(1, 400))
+    d = rng.normal(size=(3, 400)) * rng.choice([1.0, 1e-4], size=(1, 400))
     d[:, :10] = 0.0
-    d[1:, 10:20] = 0.0
-    d[0, 20:30] = d[1, 20:30]  # |d0| = |d1|: the helper axis tie
-    d = tuple(jnp.asarray(v) for v in d)
+    d[:, 10:20] *= 1e-22  # below the tiny length
+    d[1:, 20:30] = 0.0  # along x: crossed with e_y
+    d[0, 30:40] = d[1, 30:40]  # |d0| = |d1|: crossed with e_x
     tiny = _tiny_length(jnp.float64) ** 2
-    zero = jnp.zeros_like(d[0])
-
-    def reference(d):
-        return _fallback_normal(d, (zero, zero, zero), tiny)
-
-    got, want = _perpendicular_unit(d, tiny), reference(d)
-    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
-    n = np.asarray(got)
-    np.testing.assert_allclose(np.linalg.norm(n, axis=0), 1.0, rtol=1e-12)
-    np.testing.assert_allclose(np.sum(n * np.asarray(d), axis=0), 0.0, atol=1e-12)
-    np.testing.assert_array_equal(n[:, :10], np.array([[0.0], [0.0], [1.0]]).repeat(10, 1))
-    t = tuple(jnp.asarray(rng.normal(size=400)) for _ in range(3))
-    jg = jax.jvp(lambda d: _perpendicular_unit(d, tiny), (d,), (t,))[1]
-    jw = jax.jvp(reference, (d,), (t,))[1]
-    np.testing.assert_allclose(np.asarray(jg), np.asarray(jw), rtol=1e-12, atol=1e-12)
+    got = np.asarray(_perpendicular_unit(tuple(jnp.asarray(v) for v in d), tiny))
+    use_x = np.abs(d[0]) <= np.maximum(np.abs(d[1]), np.abs(d[2]))
+    helper = np.where(use_x, [[1.0], [0.0], [0.0]], [[0.0], [1.0], [0.0]])
+    want = np.cross(d.T, helper.T).T
+    with np.errstate(invalid="ignore"):
+        want = want / np.linalg.norm(want, axis=0)
+    want[:, :20] = [[0.0], [0.0], [1.0]]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(np.sum(got * d, axis=0), 0.0, atol=1e-12)
+    check_grads(lambda v: jnp.stack(_perpendicular_unit(tuple(v), tiny)),
+                (jnp.asarray(rng.normal(size=(3, 20))),), order=1, modes=("fwd", "rev"),
+                eps=1e-6)
 
 
 @pytest.mark.parametrize("m", [1, 5, 16])

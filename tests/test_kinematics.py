@@ -318,7 +318,7 @@ def test_tree_chain_and_prismatic_joint():
 def test_fk_components_and_their_derivatives(chain):
     """`_fk(..., components=True)` (the controller's FK): the stacked poses' rows 0-2 as
     (...) arrays; its derivative rule against finite differences (fwd and rev, second order,
-    in q and in a moving base pose); point Jacobians from components against jacfwd."""
+    in q and in a moving base pose); point Jacobian columns from components against jacfwd."""
     q = jnp.asarray(random_q(3, seed=21))
     base = jnp.asarray(trans([0.3, -0.1, 0.2]) @ rx(0.3) @ rz(-0.5))
     poses = np.asarray(kin._fk(chain, q, base))
@@ -342,9 +342,11 @@ def test_fk_components_and_their_derivatives(chain):
         return jnp.einsum("kij,kj->ki", t[:, :3, :3], local) + t[:, :3, 3]
 
     p = jax.vmap(points)(q)
-    jac = kin._jacobians(chain, comps, frames, tuple(p[..., i] for i in range(3)),
-                         linear_only=True)
-    np.testing.assert_allclose(jac, jax.vmap(jax.jacfwd(points))(q), atol=1e-12)
+    cols = kin._point_jacobian_columns(chain, comps, frames, tuple(p[..., i] for i in range(3)))
+    want = np.asarray(jax.vmap(jax.jacfwd(points))(q))  # (3, K, 3, dof)
+    for j in range(chain.dof):  # columns left out must be zero
+        got = np.stack(cols[j], -1) if j in cols else np.zeros(want.shape[:-2] + (3,))
+        np.testing.assert_allclose(got, want[..., :, j], atol=1e-12, err_msg=f"column {j}")
 
 
 def test_errors(chain):
