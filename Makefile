@@ -22,7 +22,7 @@ $(VENV)/.stamp-all: pyproject.toml | $(BIN)/python
 setup: $(VENV)/.stamp-all
 
 demo: $(VENV)/.stamp-views
-	$(BIN)/jaxdmp demo --out $(OUT)
+	JAXDMP_CACHE_DIR=$(CURDIR)/.jax_cache $(BIN)/jaxdmp demo --out $(OUT)
 
 # Debian's chromium gives the web-view test a real headless browser; installed when missing
 # and when we may (root, apt-get present). Without it that one test fails loudly.
@@ -40,4 +40,4 @@ bench: $(VENV)/.stamp-all
 	$(BIN)/python -m benchmarks
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out .jax_cache

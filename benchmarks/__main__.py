@@ -2,8 +2,9 @@
 
     python -m benchmarks [--quick] [--out DIR] [--only NAME ...]
 
-Runs geometry, fk, table1, rollouts and scaling (or the ones named with --only), in this
-order, in this process (table1 starts a few subprocesses of its own for process settings),
+Runs geometry, fk, table1, controller, rollouts, scaling and mujoco_loop (or the ones named
+with --only), in this order, in this process (table1, controller and mujoco_loop start
+subprocesses of their own for process settings),
 and writes into DIR (default benchmarks/results/):
     results.json  every figure, with the environment header (CPU, versions, float precision,
                   threads, load average) per benchmark and for the run;
@@ -22,7 +23,7 @@ import sys
 import time
 import traceback
 
-NAMES = ("geometry", "fk", "table1", "rollouts", "scaling")
+NAMES = ("geometry", "fk", "table1", "controller", "rollouts", "scaling", "mujoco_loop")
 
 
 def _geometry(quick, out):
@@ -59,6 +60,13 @@ def _table1(quick, out):
     return res, table1.markdown(res)
 
 
+def _controller(quick, out):
+    from benchmarks import controller
+
+    res = controller.main(quick=quick)
+    return res, controller.markdown(res)
+
+
 def _rollouts(quick, out):
     from benchmarks import rollouts
 
@@ -73,8 +81,15 @@ def _scaling(quick, out):
     return res, scaling.markdown(res)
 
 
-RUNNERS = {"geometry": _geometry, "fk": _fk, "table1": _table1, "rollouts": _rollouts,
-           "scaling": _scaling}
+def _mujoco_loop(quick, out):
+    from benchmarks import mujoco_loop
+
+    res = mujoco_loop.main(quick=quick)
+    return res, mujoco_loop.markdown(res)
+
+
+RUNNERS = {"geometry": _geometry, "fk": _fk, "table1": _table1, "controller": _controller,
+           "rollouts": _rollouts, "scaling": _scaling, "mujoco_loop": _mujoco_loop}
 
 
 def main(argv=None) -> int:

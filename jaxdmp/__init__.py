@@ -12,7 +12,15 @@ from jaxdmp.arm import (
     kinova_gen3_arm,
     point_jacobian,
 )
+from jaxdmp.cache import enable_compilation_cache
 from jaxdmp.control import ArmState, ControlConfig, Gains, StepRecord, gains
+from jaxdmp.controller import (
+    Command,
+    Controller,
+    ControllerState,
+    controller_state,
+    controller_step,
+)
 from jaxdmp.dmp import (
     DMP,
     DMPState,
@@ -80,6 +88,7 @@ from jaxdmp.urdf import load_urdf
 __version__ = "0.1.0"
 
 __all__ = [
+    "enable_compilation_cache",
     "BETA_PYDMP",
     "DMP",
     "DMPState",
@@ -119,6 +128,11 @@ __all__ = [
     "Gains",
     "StepRecord",
     "gains",
+    "Command",
+    "Controller",
+    "ControllerState",
+    "controller_state",
+    "controller_step",
     "Monitor",
     "MonitorConfig",
     "MonitorResult",

@@ -34,6 +34,7 @@ from jaxdmp.kinematics import (
     _concrete_or_array,
     _fk,
     _float_dtype,
+    _host,
     _jacobians,
     _lincomb,
     _point_jacobian_columns,
@@ -220,9 +221,12 @@ class Arm:
 
 
 def _as_base(base):
+    # Model constants stay NumPy (`kinematics._host`): building an arm starts no JAX backend.
     if base is None:
-        return jnp.eye(4)
-    base = _checks.as_float_array("base", base)
+        return _host(np.eye(4))
+    base = _checks.as_array("base", base)
+    base = (_host(np.asarray(base, _checks.float_dtype(base))) if isinstance(base, np.ndarray)
+            else _checks.as_float_array("base", base))
     if base.shape != (4, 4):
         raise ValueError(f"base: expected shape (4, 4), got {tuple(base.shape)}")
     _checks.check_finite("base", base)
@@ -231,7 +235,7 @@ def _as_base(base):
 
 def _as_tool(tool):
     if tool is None:
-        return jnp.eye(4)
+        return _host(np.eye(4))
     t = np.asarray(tool, dtype=np.float64)
     if t.shape == ():
         t = np.array([0.0, 0.0, float(t)])
@@ -242,7 +246,7 @@ def _as_tool(tool):
     if t.shape != (4, 4) or not np.all(np.isfinite(t)):
         raise ValueError(f"tool: expected a distance, a (3,) offset or a finite (4, 4) pose, "
                          f"got shape {t.shape}")
-    return jnp.asarray(t)
+    return _host(t)
 
 
 def _check_pairs(pairs, n_links: int) -> tuple[tuple[int, int], ...]:
@@ -275,7 +279,7 @@ def _prepare_arm(arm, q, base):
     if isinstance(arm, Arm):
         q, base, _ = prepare(arm.chain, q, base)
         return q, base
-    q, base = _arrayish(q), _arrayish(base)
+    q, base = _arrayish(q, "q"), None if base is None else _arrayish(base, "base")
     dtype = _float_dtype(q) if base is None else _float_dtype(q, base)
     q = _as_float("q", q, dtype)
     _check_vectors("q", q, arm.dof)
@@ -343,10 +347,11 @@ def _columns(jac) -> dict:
     return {j: tuple(jac[..., i, j] for i in range(3)) for j in range(jac.shape[-1])}
 
 
-def _controller_fk(arm: Arm, q, base):
-    """An Arm's FK as `_pose_components` lists [f][row][col] of (...) arrays."""
+def _controller_fk(arm: Arm, q, base, unroll: bool = False):
+    """An Arm's FK as `_pose_components` lists [f][row][col] of (...) arrays (`unroll`:
+    see `kinematics._fk`)."""
     q, base = _prepare_arm(arm, q, base)
-    return _fk(arm.chain, q, _base(arm, base, q.dtype), components=True)
+    return _fk(arm.chain, q, _base(arm, base, q.dtype), components=True, unroll=unroll)
 
 
 def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
@@ -636,22 +641,32 @@ def derive_self_pairs(arm, n_samples: int = 20000, seed: int = 0,
 
 # --------------------------------------------------------------------------- Kinova Gen3
 
-def kinova_gen3_arm(base=None, camera: bool = False, dof: int = 7, tool=None) -> Arm:
+def kinova_gen3_arm(base=None, camera: bool = True, dof: int = 7, tool=None) -> Arm:
     """The Kinova Gen3 with its default capsule model.
+
+    Every capsule of the default model (`camera=True`) encloses its link's mesh in Kinova's
+    description (the 7-DOF meshes, `bracelet_with_vision_link` on the bracelet; to 0.1 mm,
+    tests/test_gen3_meshes.py): a clearance the library reports is a clearance of the robot's
+    own geometry.
 
     Args:
         base: (4, 4) world pose of base_link (default identity).
-        camera: use the larger bracelet capsule of the wrist camera module.
+        camera: True (default): the bracelet capsule of the vision module (radius 62.1 mm),
+            which also encloses the plain bracelet. False: the slimmer capsule of the bracelet
+            without the vision module (radius 38.5 mm); the vision module's mesh sticks out
+            of it by up to 42.7 mm, so use it only for an arm without one.
         dof: 7 (8 links, base_link ... bracelet_link) or 6 (7 links).
         tool: tool offset beyond end_effector_link: a distance along its z axis (m; e.g.
             0.120 for a Robotiq 2F-85), a (3,) offset or a (4, 4) transform.
     """
+    if not isinstance(camera, bool | np.bool_):
+        raise TypeError(f"camera: expected a bool, got {type(camera).__name__}")
     chain = kinova_gen3(dof)
-    table = robots.GEN3_CAPSULES[dof]
+    table = robots.GEN3_CAPSULES[int(dof)]
     if camera:
         table = (*table[:-1], ("bracelet_link", *robots.GEN3_BRACELET_CAMERA))
     names = [row[0] for row in table]
-    local = Capsule(jnp.asarray([row[1] for row in table]), jnp.asarray([row[2] for row in table]),
-                    jnp.asarray([row[3] for row in table]))
+    local = Capsule(_host([row[1] for row in table]), _host([row[2] for row in table]),
+                    _host([row[3] for row in table]))
     return Arm.create(chain, names, local, base=base, tool=tool, ee_frame="end_effector_link",
                       self_pairs=robots.GEN3_SELF_PAIRS[dof])

@@ -173,7 +173,11 @@ def _demo(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     steps, batch = (200, 4) if args.quick else (300, 16)
-    arm = jaxdmp.kinova_gen3_arm()
+    # The demo's arm is the Gen3 without the wrist camera module (its bracelet capsule covers
+    # that bracelet's mesh). With the vision module (the library's default capsules) this
+    # scene touches by ~13 mm under today's null-space avoidance: the safe whole-arm layer
+    # (velocity dampers, jaxdmp.safety) is the open work that closes it.
+    arm = jaxdmp.kinova_gen3_arm(camera=False)
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
     values, source = load_tuned_gains()
     # Per scene (gains broadcast over the batch): scene 1 is the demo without any avoidance.
@@ -230,7 +234,8 @@ def _demo(args) -> int:
     clear_off = np.asarray(tr.clearance)[:, 1, 0]  # the demo without avoidance
     ttg = _time_to_goal(ee, goal, DT)
     summary = {
-        "scene": "Gen3 (7 DOF), 6 static obstacles + 1 moving sphere, goal sliding 0.14 m "
+        "scene": "Gen3 (7 DOF, no vision module), 6 static obstacles + 1 moving sphere, goal "
+                 "sliding 0.14 m "
                  f"between t = {_GOAL_T[0]} and {_GOAL_T[1]} s, whole-arm avoidance",
         "gains": values, "gains_source": source,
         "steps": steps, "dt_s": DT,
@@ -508,7 +513,7 @@ def _interactive(args) -> int:
     import jaxdmp
     from jaxdmp.control import ControlConfig
 
-    arm = jaxdmp.kinova_gen3_arm()
+    arm = jaxdmp.kinova_gen3_arm(camera=False)  # the demo's arm (see `_demo`)
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
     gains = shipped_gains()
     _, _, caps, vel = demo_world(2)
@@ -670,6 +675,11 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if getattr(args, "no_view", False) and args.html:
         parser.error("--html needs the meshcat view: drop --no-view")
+    if not os.environ.get("JAXDMP_NO_CACHE"):
+        # A second run compiles nothing (JAXDMP_CACHE_DIR moves the cache, JAXDMP_NO_CACHE=1
+        # turns it off).
+        from jaxdmp.cache import enable_compilation_cache
+        enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

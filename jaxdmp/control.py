@@ -9,8 +9,12 @@ joint velocity limits are met by uniform scaling, revolute position limits by cl
 simulator integrates kinematically, q <- q + qdot dt.
 
 The DMP is integrated by semi-implicit Euler, except the steering term: it is perpendicular to
-the velocity, so it is applied as the exact rotation it describes (|v| unchanged), which keeps
-the integration stable for any gamma and beta.
+the velocity, so it is applied first, as the exact rotation it describes (|v| unchanged), and
+the spring-damper then acts on the turned velocity. A step never turns v past the direction
+pointing away from an obstacle (`field._bound_turn`: the continuous system's angle rises to pi
+and stops), so large gamma / small beta cannot flip v every step; with the steering doing no
+work, |v| stays within the DMP's own energy bound for any gamma, beta >= 0 and any dt the
+DMP's stability check allows.
 
 The same step serves a free Cartesian point (no arm), for fast experiments and tuning.
 Shapes: a batch of scenes (...), A arms per scene, L links, O obstacles, dof joints.
@@ -76,17 +80,21 @@ class Gains:
 def gains(gamma=GAMMA_SEED, beta=BETA_PYDMP, distance_decay=0.0, repulsion=1.0, margin=0.15,
           dtype=None) -> Gains:
     """Gains with the seed's gamma = 35 and the published beta = 20 / pi by default."""
-    values = dict(gamma=gamma, beta=beta, distance_decay=distance_decay, repulsion=repulsion,
-                  margin=margin)
-    dtype = dtype or _checks.float_dtype(*[_checks.as_array(k, v) for k, v in values.items()])
+    values = {k: _checks.as_array(k, v) for k, v in dict(
+        gamma=gamma, beta=beta, distance_decay=distance_decay, repulsion=repulsion,
+        margin=margin).items()}
+    dtype = _checks.as_float_dtype("dtype", dtype)
+    if dtype is None:
+        dtype = _checks.float_dtype(*values.values())
     arrays = {}
     for k, v in values.items():
         arr = _checks.check_finite(k, _checks.as_float_array(k, v, dtype))
-        if k != "gamma":
+        if k == "margin":
+            _checks.check_positive(k, arr)
+        elif k != "gamma":
             _checks.check_nonnegative(k, arr)
         arrays[k] = arr
-    if _checks.is_concrete(arrays["margin"]) and bool(np.any(np.asarray(arrays["margin"]) <= 0)):
-        raise ValueError("margin: must be > 0")
+    _checks.broadcast_named(*((k, jnp.shape(v)) for k, v in arrays.items()))
     return Gains(**arrays)
 
 
@@ -140,7 +148,8 @@ class StepRecord(NamedTuple):
         x: (..., [A,] 3) controlled point after the step, m.
         v: (..., [A,] 3) scaled DMP velocity after the step, m.
         q, qdot: (..., A, dof) joints after the step and the commanded rates (None: point).
-        field: (..., [A,] 3) steering term p applied in the step.
+        field: (..., [A,] 3) steering term p applied in the step (the published term, or
+            less where the step's turn bound is active: `field._bound_turn`).
         clearance: (..., [A]) smallest signed distance of the arm (every link, the other
             arms included) or of the point to any obstacle before the step, m.
     """
@@ -283,10 +292,12 @@ def _components(obs: Obstacles, dtype):
     return a, d, _inverse_length_sq(d), c.radius, obs.mask
 
 
-def _field_components(x, v, world, g: Gains, radius, by_adds=False):
+def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
     """The steering term of a point x from the closest points of every obstacle, and its
     distances. x, v 3-tuples of (...); world from `_components` (..., O); g's arrays (...).
     `by_adds` (static): sum over the obstacles by adds (see `field._steering_toward`).
+    `turn`: dt / tau (...) of the step that applies the term (bounds its rotation, see
+    `field._bound_turn`), or None for the published term.
     Returns (field 3-tuple (...), signed distances (..., O), NO_CONTACT where masked)."""
     a, d, inv_dd, r, mask = world
     _, gap, gg, inv = _point_axis(x, a, d, inv_dd)
@@ -300,7 +311,7 @@ def _field_components(x, v, world, g: Gains, radius, by_adds=False):
     to_surface = jnp.abs(norm - r)
     has_a = (to_surface > _tiny_length(gg.dtype)) & (inv > 0)
     field = _steering_toward(v, tuple(gap[i] * sign for i in range(3)), to_surface, has_a,
-                             g.gamma, g.beta, g.distance_decay, mask, by_adds)
+                             g.gamma, g.beta, g.distance_decay, mask, by_adds, turn)
     return field, dist
 
 
@@ -309,21 +320,24 @@ def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
     """`point_step` on component arrays. state = (x 3-tuple, v 3-tuple, s); goal, x0
     3-tuples; world from `_components`. Returns (x, v, s, (field 3-tuple, clearance))."""
     x, v, s = state
-    field, dist = _field_components(x, v, world, g, config.ee_radius)
+    tau = jnp.asarray(dmp.tau)
+    field, dist = _field_components(x, v, world, g, config.ee_radius, turn=dt / tau)
 
     def comp(arr):  # (..., dim) or (..., 1) parameters -> 3 components, own batch shape
         arr = jnp.asarray(arr)
         arr = jnp.broadcast_to(arr, (*arr.shape[:-1], 3)) if arr.ndim else jnp.full(3, arr)
         return tuple(arr[..., i] for i in range(3))
 
-    tau = jnp.asarray(dmp.tau)
     K, D = comp(dmp.K), comp(dmp.D)
+    # Splitting: the steering rotation first, then the spring-damper on the turned velocity.
+    # Damping the velocity before the turn would, after a large turn, push along the new
+    # direction (a turn by pi makes -D v an anti-damping: |v| grew x(1 + dt D / tau) a step).
+    v = _turn_components(v, tuple(c / tau for c in field), dt)
     bracket = [K[i] * (goal[i] - x[i]) - D[i] * v[i] for i in range(3)]
     if dmp.form == "hoffmann":
         f = _forcing(dmp, s)
         bracket = [bracket[i] + K[i] * (f[..., i] - (goal[i] - x0[i]) * s) for i in range(3)]
-    v_new = _turn_components(v, tuple(c / tau for c in field), dt)
-    v_new = tuple(v_new[i] + dt * bracket[i] / tau for i in range(3))
+    v_new = tuple(v[i] + dt * bracket[i] / tau for i in range(3))
     x_new = tuple(x[i] + dt * v_new[i] / tau for i in range(3))
     s_new = s * jnp.exp(-dmp.alpha * dt / dmp.tau)
     return x_new, v_new, s_new, (field, jnp.min(dist, axis=-1))
@@ -393,14 +407,17 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     # The velocity's components computed once: their cotangents then reach the pad that
     # assembles v's as arrays, not as the field's whole reverse pass per element.
     vsplit = tuple(materialize(c) for c in split(state.v))
+    tau_s = jnp.broadcast_to(jnp.asarray(dmp.tau, dtype), state.s.shape)
     field, ee_dist = _field_components(kin.x, vsplit,
                                        _components(Obstacles(caps, mask), dtype), ga,
-                                       config.ee_radius, by_adds=True)
+                                       config.ee_radius, by_adds=True, turn=dt / tau_s)
     field = jnp.stack(field, axis=-1)
-    dstate = DMPState(x, state.v, state.s)
-    tau = jnp.expand_dims(jnp.broadcast_to(dmp.tau, state.s.shape), -1)
-    _, vdot, _ = _acceleration(dmp, dstate, goal, x0, 0.0)
-    v_des = _turn(state.v, field / tau, dt) + dt * vdot
+    tau = tau_s[..., None]
+    # The steering rotation first, then the DMP's spring-damper on the turned velocity (the
+    # splitting of `point_step`).
+    turned = _turn(state.v, field / tau, dt)
+    _, vdot, _ = _acceleration(dmp, DMPState(x, turned, state.s), goal, x0, 0.0)
+    v_des = turned + dt * vdot
     dof = state.q.shape[-1]
     # Joint space on per-joint (..., A) arrays: J's columns, every product element-wise.
     ee = {j: tuple(materialize(v) for v in col) for j, col in kin.ee_columns.items()}

@@ -133,18 +133,40 @@ def _basis(n_basis: int, alpha, overlap, dtype):
     return centres, widths
 
 
-def _check_form(form, n_basis):
+def _check_form(form, n_basis) -> int:
+    if not isinstance(form, str):
+        raise TypeError(f"form: expected one of {DMP_FORMS}, got {type(form).__name__}")
     if form not in DMP_FORMS:
         raise ValueError(f"form: expected one of {DMP_FORMS}, got {form!r}")
-    if not isinstance(n_basis, (int, np.integer)) or n_basis < 2:
-        raise ValueError(f"n_basis: expected an int >= 2, got {n_basis!r}")
+    return _checks.as_int("n_basis", n_basis, minimum=2)
 
 
-def _check_positive(name, x):
-    _checks.check_finite(name, x)
-    if _checks.is_concrete(x) and bool(np.any(np.asarray(x) <= 0)):
-        raise ValueError(f"{name}: values must be positive (found {float(np.min(x))})")
-    return x
+_check_positive = _checks.check_positive
+
+
+def check_stable(dmp: DMP, dt) -> None:
+    """Semi-implicit Euler of the spring-damper needs dt sqrt(K) / tau and dt D / tau well
+    below 2; refuses steps past 1 with a clear message instead of an overflow later (every
+    entry point that integrates: `dmp_step`, `dmp_rollout`, `rollout`, `tuning.evaluate`,
+    `tuning.tune`). Checked when dt and the gains are concrete."""
+    arrays = (dmp.K, dmp.D, dmp.tau)
+    if not all(_checks.is_concrete(a) for a in (*arrays, dt)):
+        return
+    k, d, tau = (np.asarray(_checks.host_values(a), np.float64) for a in arrays)
+    dt = float(np.max(np.asarray(_checks.host_values(dt), np.float64)))
+    if min(k.size, d.size, tau.size) == 0:
+        return
+    tau_min = float(np.min(tau))
+    worst = dt * max(float(np.max(np.sqrt(np.maximum(k, 0.0)))), float(np.max(d))) / tau_min
+    if not worst < 1.0:
+        raise ValueError(f"dt = {dt} s is too large for these gains: dt * max(sqrt(K), D) / tau"
+                         f" = {worst:.3g} must be < 1 for a stable integration; use a smaller dt")
+
+
+def _as_dtype(dtype):
+    """A floating dtype (None: JAX's default float), with a clear error otherwise."""
+    dt = _checks.as_float_dtype("dtype", dtype)
+    return jnp.dtype(jnp.result_type(float)) if dt is None else dt
 
 
 def _as_dmp(dmp, dtype) -> DMP:
@@ -154,8 +176,9 @@ def _as_dmp(dmp, dtype) -> DMP:
     _check_form(dmp.form, dmp.n_basis)
     f = {k.name: _checks.as_float_array(f"dmp.{k.name}", getattr(dmp, k.name), dtype)
          for k in dataclasses.fields(DMP) if k.name not in ("form", "n_basis")}
-    if f["weights"].ndim < 2 or f["weights"].shape[-1] != dmp.n_basis:
-        raise ValueError(f"dmp.weights: expected shape (..., dim, {dmp.n_basis}), "
+    if f["weights"].ndim < 2 or f["weights"].shape[-1] != dmp.n_basis \
+            or f["weights"].shape[-2] < 1:
+        raise ValueError(f"dmp.weights: expected shape (..., dim >= 1, {dmp.n_basis}), "
                          f"got {tuple(f['weights'].shape)}")
     for name in ("centres", "widths"):
         _checks.check_last_axis(f"dmp.{name}", f[name], dmp.n_basis)
@@ -167,13 +190,24 @@ def _as_dmp(dmp, dtype) -> DMP:
     return DMP(**f, form=dmp.form, n_basis=dmp.n_basis)
 
 
+def _check_overlap(overlap) -> float:
+    overlap = _checks.as_scalar("overlap", overlap)
+    if not 0.0 < overlap < 1.0:
+        raise ValueError(f"overlap: expected a value in (0, 1), got {overlap}")
+    return overlap
+
+
 def _batch_shape(dmp: DMP, *shapes) -> tuple[int, ...]:
-    """Broadcast batch shape of a DMP's arrays and of state-like (..., dim) shapes."""
+    """Broadcast batch shape of a DMP's arrays and of state-like shapes: `shapes` are batch
+    shapes, or (name, batch shape) pairs so that a clash names both arguments."""
     lead = lambda a, k: tuple(jnp.shape(a))[: max(0, jnp.ndim(a) - k)]  # noqa: E731
-    return tuple(_checks.broadcast_batch(
-        "DMP parameters and state", lead(dmp.K, 1), lead(dmp.D, 1), jnp.shape(dmp.alpha),
-        jnp.shape(dmp.tau), lead(dmp.weights, 2), lead(dmp.centres, 1), lead(dmp.widths, 1),
-        *shapes))
+    named = [("dmp.K", lead(dmp.K, 1)), ("dmp.D", lead(dmp.D, 1)),
+             ("dmp.alpha", jnp.shape(dmp.alpha)), ("dmp.tau", jnp.shape(dmp.tau)),
+             ("dmp.weights", lead(dmp.weights, 2)), ("dmp.centres", lead(dmp.centres, 1)),
+             ("dmp.widths", lead(dmp.widths, 1))]
+    named += [s if isinstance(s, tuple) and len(s) == 2 and isinstance(s[0], str)
+              else ("state", s) for s in shapes]
+    return tuple(_checks.broadcast_named(*named))
 
 
 def _position(name, x, dim, dtype):
@@ -295,15 +329,21 @@ def dmp_params(dim: int = 3, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None
         overlap: in (0, 1), value of psi_i at the neighbouring centre.
         dtype: floating dtype of the arrays; None for JAX's default float.
     """
-    _check_form(form, n_basis)
-    if not (0.0 < float(overlap) < 1.0):
-        raise ValueError(f"overlap: expected a value in (0, 1), got {overlap}")
-    dtype = jnp.result_type(float) if dtype is None else dtype
+    dim = _checks.as_int("dim", dim, minimum=1)
+    n_basis = _check_form(form, n_basis)
+    overlap = _check_overlap(overlap)
+    dtype = _as_dtype(dtype)
     K = _checks.check_nonnegative("K", _checks.as_float_array("K", K, dtype))
     D = 2.0 * jnp.sqrt(K) if D is None else _checks.as_float_array("D", D, dtype)
     _checks.check_nonnegative("D", D)
     alpha = _checks.check_nonnegative("alpha", _checks.as_float_array("alpha", alpha, dtype))
     tau = _check_positive("tau", _checks.as_float_array("tau", tau, dtype))
+    _checks.broadcast_named(("K", jnp.shape(K)[:-1]), ("D", jnp.shape(D)[:-1]),
+                            ("alpha", jnp.shape(alpha)), ("tau", jnp.shape(tau)))
+    for name, v in (("K", K), ("D", D)):
+        if jnp.ndim(v) and jnp.shape(v)[-1] not in (1, dim):
+            raise ValueError(f"{name}: last axis must be 1 or dim = {dim}, got shape "
+                             f"{tuple(jnp.shape(v))}")
     if weights is None:
         weights = jnp.zeros((dim, n_basis), dtype)
     weights = _checks.as_float_array("weights", weights, dtype)
@@ -318,9 +358,14 @@ def dmp_params(dim: int = 3, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None
 def phase(t, alpha=ALPHA_DEFAULT, tau=1.0):
     """Canonical system s(t) = exp(-alpha t / tau), the solution of tau s' = -alpha s, s(0) = 1.
     t, tau in seconds; broadcasting."""
+    t, alpha, tau = (_checks.as_array(n, v) for n, v in (("t", t), ("alpha", alpha),
+                                                           ("tau", tau)))
     dtype = _checks.float_dtype(t, alpha, tau)
-    t = _checks.as_float_array("t", t, dtype)
-    return jnp.exp(-jnp.asarray(alpha, dtype) * t / jnp.asarray(tau, dtype))
+    t = _checks.check_finite("t", _checks.as_float_array("t", t, dtype))
+    alpha = _checks.check_nonnegative("alpha", _checks.as_float_array("alpha", alpha, dtype))
+    tau = _check_positive("tau", _checks.as_float_array("tau", tau, dtype))
+    _checks.broadcast_named(("t", t.shape), ("alpha", alpha.shape), ("tau", tau.shape))
+    return jnp.exp(-alpha * t / tau)
 
 
 def forcing(dmp: DMP, s) -> jax.Array:
@@ -350,8 +395,11 @@ def _prepare(dmp, state, goal, x0, coupling):
     x0 = _position("x0", x0, dim, dtype)
     coupling = _checks.check_finite("coupling",
                                     _checks.as_float_array("coupling", coupling, dtype))
-    _batch_shape(dmp, x.shape[:-1], v.shape[:-1], s.shape, goal.shape[:-1], x0.shape[:-1],
-                 coupling.shape[:-1])
+    if coupling.ndim:
+        _checks.check_last_axis("coupling", coupling, dim)
+    _batch_shape(dmp, ("state.x", x.shape[:-1]), ("state.v", v.shape[:-1]),
+                 ("state.s", s.shape), ("goal", goal.shape[:-1]), ("x0", x0.shape[:-1]),
+                 ("coupling", coupling.shape[:-1]))
     return dmp, DMPState(x, v, s), goal, x0, coupling
 
 
@@ -378,8 +426,9 @@ def dmp_step(dmp: DMP, state: DMPState, goal, x0, dt, coupling=0.0) -> DMPState:
     """One semi-implicit Euler step of length dt (seconds), coupling held fixed over the step:
     v <- v + dt v'(x, v, s); x <- x + dt v / tau (the new v); s <- s exp(-alpha dt / tau)."""
     dmp, state, goal, x0, coupling = _prepare(dmp, state, goal, x0, coupling)
-    dt = _check_positive("dt", _checks.as_float_array("dt", dt, state.x.dtype))
-    return _step_jit(dmp, state, goal, x0, dt, coupling)
+    dt = _checks.as_scalar("dt", dt, positive=True)
+    check_stable(dmp, dt)
+    return _step_jit(dmp, state, goal, x0, jnp.asarray(dt, state.x.dtype), coupling)
 
 
 def dmp_rollout(dmp: DMP, x0, goal, dt, steps: int, *, v0=None, s0=None, x_start=None,
@@ -404,8 +453,7 @@ def dmp_rollout(dmp: DMP, x0, goal, dt, steps: int, *, v0=None, s0=None, x_start
         DMPState stacked over time, the states after each step: x, v (steps, ..., dim),
         s (steps, ...); the initial state is not included.
     """
-    if not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps: expected an int >= 1, got {steps!r}")
+    steps = _checks.as_int("steps", steps, minimum=1)
     if coupling_fn is not None and not callable(coupling_fn):
         raise TypeError("coupling_fn: expected a callable (x, v) -> coupling or None")
     dtype = _checks.float_dtype(_checks.as_float_array("x0", x0),
@@ -422,9 +470,12 @@ def dmp_rollout(dmp: DMP, x0, goal, dt, steps: int, *, v0=None, s0=None, x_start
     v0 = jnp.zeros_like(x0) if v0 is None else _position("v0", v0, dim, dtype)
     s0 = jnp.ones((), dtype) if s0 is None else _checks.check_finite(
         "s0", _checks.as_float_array("s0", s0, dtype))
-    dt = _check_positive("dt", _checks.as_float_array("dt", dt, dtype))
-    _batch_shape(dmp, x0.shape[:-1], (goal.shape[1:] if moving else goal.shape)[:-1],
-                 v0.shape[:-1], s0.shape, x_start.shape[:-1])
+    dt = _checks.as_scalar("dt", dt, positive=True)
+    check_stable(dmp, dt)
+    dt = jnp.asarray(dt, dtype)
+    _batch_shape(dmp, ("x0", x0.shape[:-1]),
+                 ("goal", (goal.shape[1:] if moving else goal.shape)[:-1]),
+                 ("v0", v0.shape[:-1]), ("s0", s0.shape), ("x_start", x_start.shape[:-1]))
     return _rollout_jit(dmp, x0, goal, dt, v0, s0, x_start, steps=int(steps), moving=moving,
                         coupling_fn=coupling_fn)
 
@@ -457,20 +508,20 @@ def imitate(demo, dt, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None,
         DMP with tau = (T - 1) dt; reproduce with `dmp_rollout(dmp, x0, goal, dt, T - 1)` for
         any new start x0 and goal.
     """
-    _check_form(form, n_basis)
+    n_basis = _check_form(form, n_basis)
     if form != "hoffmann":
-        raise ValueError("imitate: the simplified form has no forcing term; use 'hoffmann'")
-    if not (0.0 < float(overlap) < 1.0):
-        raise ValueError(f"overlap: expected a value in (0, 1), got {overlap}")
+        raise ValueError("form: imitate needs 'hoffmann' (the simplified form has no forcing "
+                         "term to learn)")
+    overlap = _check_overlap(overlap)
     if method not in ("lwr", "least_squares"):
         raise ValueError(f"method: expected 'lwr' or 'least_squares', got {method!r}")
-    if not float(regularization) >= 0.0:
-        raise ValueError(f"regularization: must be >= 0, got {regularization}")
+    regularization = _checks.as_scalar("regularization", regularization, nonnegative=True)
     demo = _checks.check_finite("demo", _checks.as_float_array("demo", demo))
-    if demo.ndim < 2 or demo.shape[-2] < 3:
-        raise ValueError(f"demo: expected shape (..., T >= 3, dim), got {tuple(demo.shape)}")
+    if demo.ndim < 2 or demo.shape[-2] < 3 or demo.shape[-1] < 1:
+        raise ValueError(f"demo: expected shape (..., T >= 3, dim >= 1), got "
+                         f"{tuple(demo.shape)}")
     dtype = demo.dtype
-    dt = _check_positive("dt", _checks.as_float_array("dt", dt, dtype))
+    dt = jnp.asarray(_checks.as_scalar("dt", dt, positive=True), dtype)
     K = _checks.check_nonnegative("K", _checks.as_float_array("K", K, dtype))
     if _checks.is_concrete(K) and bool(np.any(np.asarray(K) == 0)):
         raise ValueError("K: imitation divides by K; it must be positive")

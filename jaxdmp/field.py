@@ -135,7 +135,8 @@ def _steering_components(x, v, pts, gamma, beta, decay, mask, by_adds=False):
     return _steering_toward(v, ah, aa * inv_dist, has_a, gamma, beta, decay, mask, by_adds)
 
 
-def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False):
+def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False,
+                     turn=None):
     """The kernel from the unit directions `ah` (n-tuple of (..., O)) from x to the obstacle
     points, their distances `dist` (..., O) and `has_a` (False where a point is at x), for
     callers that already have them (the point DMP gets them from its closest-point
@@ -146,7 +147,11 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False
     the batched arm step (1024 arms) feels (forward -5% with adds), while the point
     rollout (8192 points) ran 25-33% slower with adds: callers choose. With `by_adds`, the
     per-obstacle weight is also computed once for the n sums (`materialize`; the point
-    rollout ran 5% slower with it)."""
+    rollout ran 5% slower with it).
+
+    `turn`: None (the published term), or dt / tau (...) of the integration step that will
+    apply the term as a rotation of v (see `_bound_turn`): the term is then limited so that
+    the step never turns v past the direction pointing away from the obstacles."""
     n = len(v)
     tiny = _tiny(jnp.result_type(v[0]))
     tiny_sq = tiny * tiny
@@ -180,10 +185,54 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False
     if by_adds:  # read by the n sums: computed once (the arm step: forward -10%)
         weight = materialize(weight)
     scale = -gamma * speed[..., 0]
+    terms = [perp[i] * weight for i in range(n)]
+    if turn is not None:
+        # The turn bound needs sum_i sin_i w_i and sum_i sin_i w_i phi_i. The first rides
+        # along v in the n sums (perp_i has no component along v), so the bound costs one
+        # sum over the obstacles, not two (each sum re-evaluates the per-obstacle chain).
+        share = sin_phi * weight  # theta_i / (|gamma| dt / tau): obstacle i's turn
+        terms = [terms[i] + u[i] * share for i in range(n)]
+        terms.append(share * phi)
     if by_adds and 0 < n_o <= _COPY_LIMIT:
-        terms = [jax.lax.unstack(perp[i] * weight, axis=-1) for i in range(n)]
-        return tuple(scale * sum(terms[i]) for i in range(n))
-    return tuple(scale * jnp.sum(perp[i] * weight, axis=-1) for i in range(n))
+        sums = [sum(jax.lax.unstack(t, axis=-1)) for t in terms]
+    else:
+        sums = [jnp.sum(t, axis=-1) for t in terms]
+    if turn is not None:
+        u0 = tuple(c[..., 0] * inv_speed[..., 0] for c in vs)
+        sums = _bound_turn(sums[:n], sums[n], u0, gamma, turn)
+    return tuple(scale * sums[i] for i in range(n))
+
+
+def _bound_turn(sums, weighted, u, gamma, turn):
+    """The summed steering term limited to what one integration step may apply.
+
+    The rollout applies the term as a rotation of v by dt |p| / (tau |v|); obstacle i alone
+    turns v by theta_i = |gamma| (dt / tau) phi_i exp(...) (= |gamma| turn sin_i w_i), away
+    from the obstacle for gamma >= 0 (towards it for gamma < 0). Past phi_i = pi (pointing
+    away) the term reverses: a larger step overshoots, the next one turns v back, and v flips
+    every step (issue 16: turns of ~172 degrees a step). In the continuous system phi_i rises
+    monotonically to pi and stops there. The step's turn is therefore limited to pi minus the
+    theta-weighted mean angle of the obstacles (for gamma < 0: the mean angle itself): for
+    one obstacle exactly pi - phi, the exact solution's own bound; for several on one side,
+    no more than their mean allows (without it 27 of them could turn v by 27 pi / 2). The
+    published term, unchanged, wherever the step stays within the bound.
+
+    sums: n-tuple (...) of sum_i (perp_i + u sin_i) w_i (|perp_i| = sin_i, perp_i . u = 0);
+    weighted = sum_i sin_i w_i phi_i; u the unit velocity (n-tuple of (...)); gamma,
+    turn = dt / tau (...). Returns sum_i perp_i w_i, scaled where the bound is active."""
+    tiny = _tiny(jnp.result_type(sums[0]))
+    total = _dot(sums, u)  # sum_i sin_i w_i
+    sums = [sums[i] - total * u[i] for i in range(len(sums))]
+    has = total > tiny
+    mean = jnp.where(has, weighted / jnp.where(has, total, 1.0), 0.0)
+    bound = jnp.where(gamma >= 0, jnp.pi - mean, mean)
+    ss = _dot(sums, sums)
+    moving = ss > tiny * tiny
+    norm = jnp.where(moving, jnp.sqrt(jnp.where(moving, ss, 1.0)), 0.0)
+    turned = jnp.abs(gamma) * turn * norm  # the step's total turn, rad
+    over = turned > bound
+    factor = jnp.where(over, bound / jnp.where(over, turned, 1.0), 1.0)
+    return [c * factor for c in sums]
 
 
 _steering_jit = jax.jit(_steering)

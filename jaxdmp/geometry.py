@@ -136,7 +136,12 @@ class Nearest(NamedTuple):
 def sphere(center, radius) -> Capsule:
     """A sphere as a zero-length capsule. `center` (..., 3), `radius` (...), metres."""
     center = _checks.as_array("center", center)
-    return as_capsule(Capsule(center, center, radius), "sphere")
+    _checks.check_last_axis("center", center, 3)
+    radius = _checks.as_array("radius", radius)
+    _checks.broadcast_named(("center", np.shape(center)[:-1]), ("radius", np.shape(radius)))
+    _checks.check_finite("center", center)
+    _checks.check_nonnegative("radius", radius)
+    return Capsule(center, center, radius)
 
 
 def as_capsule(c, name: str = "capsule") -> Capsule:
@@ -150,19 +155,26 @@ def as_capsule(c, name: str = "capsule") -> Capsule:
     if not isinstance(c, Capsule):
         raise TypeError(f"{name}: expected a jaxdmp.Capsule, got {type(c).__name__}")
     a = _checks.as_array(f"{name}.a", c.a)
-    b = _checks.as_array(f"{name}.b", c.b)
+    b = a if c.b is c.a else _checks.as_array(f"{name}.b", c.b)  # a sphere's b is its a
     r = _checks.as_array(f"{name}.radius", c.radius)
-    _checks.check_last_axis(f"{name}.a", a, 3)
-    _checks.check_last_axis(f"{name}.b", b, 3)
-    _checks.broadcast_batch(name, np.shape(a)[:-1], np.shape(b)[:-1], np.shape(r))
-    _checks.check_finite(f"{name}.a", a)
-    _checks.check_finite(f"{name}.b", b)
-    _checks.check_nonnegative(f"{name}.radius", r)
+    sa, sb, sr = np.shape(a), np.shape(b), np.shape(r)
+    if not (sa and sa[-1] == 3 and sb and sb[-1] == 3 and sa == sb
+            and (sr == () or sr == sa[:-1])):  # else the general checks, with their messages
+        _checks.check_last_axis(f"{name}.a", a, 3)
+        _checks.check_last_axis(f"{name}.b", b, 3)
+        _checks.broadcast_named((f"{name}.a", sa[:-1]), (f"{name}.b", sb[:-1]),
+                                (f"{name}.radius", sr))
+    if not (_checks.values_pass(a) and (b is a or _checks.values_pass(b))
+            and _checks.values_pass(r, "nonnegative")):  # the named checks, for the message
+        _checks.check_finite(f"{name}.a", a)
+        _checks.check_finite(f"{name}.b", b)
+        _checks.check_nonnegative(f"{name}.radius", r)
     return Capsule(a, b, r)
 
 
 def _batch_shape(c: Capsule) -> tuple[int, ...]:
-    return tuple(np.broadcast_shapes(np.shape(c.a)[:-1], np.shape(c.b)[:-1], np.shape(c.radius)))
+    return _checks.broadcast_batch("capsule fields", np.shape(c.a)[:-1], np.shape(c.b)[:-1],
+                                   np.shape(c.radius))
 
 
 def _prepare(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
@@ -620,8 +632,38 @@ def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None, selection=None)
     return index, valid, (dist, px, py, n)
 
 
-_separation_jit = jax.jit(lambda x, y: _separation(*_prepare(x, y)))
-_pairwise_jit = jax.jit(lambda x, y: _separation(*_expand_pairs(*_prepare(x, y))))
+def _power_of_two(m):
+    """(2^E, 2^-E) with E = floor(log2 m) for m > 0, E clipped to [-100, 100] (so that both
+    stay normal numbers: CPUs flush subnormals to zero); from the exponent bits alone."""
+    if m.dtype == jnp.float64:
+        itype, mask, top = jnp.int64, 0x7FF0000000000000, 2046 << 52
+    else:
+        itype, mask, top = jnp.int32, 0x7F800000, 254 << 23
+    m = jnp.clip(m, np.asarray(2.0**-100, m.dtype), np.asarray(2.0**100, m.dtype))
+    bits = jax.lax.bitcast_convert_type(m, itype) & mask
+    return (jax.lax.bitcast_convert_type(bits, m.dtype),
+            jax.lax.bitcast_convert_type(top - bits, m.dtype))
+
+
+def _scaled_separation(x: Capsule, y: Capsule) -> Separation:
+    """`_separation` at any finite magnitude: each pair is scaled by a power of two (exact,
+    so the results are the kernel's own wherever nothing overflows) that brings its largest
+    coordinate or radius into [1, 2) before the kernel squares anything, and scaled back.
+    Without it, float32 gaps beyond ~1e19 m overflowed |gap|^2 (distance inf, a fallback
+    normal)."""
+    parts = (*_split(x.a), *_split(x.b), x.radius, *_split(y.a), *_split(y.b), y.radius)
+    big = jnp.abs(parts[0])
+    for v in parts[1:]:
+        big = jnp.maximum(big, jnp.abs(v))
+    up, down = _power_of_two(jax.lax.stop_gradient(big))
+    scaled = lambda c: Capsule(c.a * down[..., None], c.b * down[..., None],  # noqa: E731
+                               c.radius * down)
+    d, px, py, n = _separation(scaled(x), scaled(y))
+    return Separation(d * up, px * up[..., None], py * up[..., None], n)
+
+
+_separation_jit = jax.jit(lambda x, y: _scaled_separation(*_prepare(x, y)))
+_pairwise_jit = jax.jit(lambda x, y: _scaled_separation(*_expand_pairs(*_prepare(x, y))))
 _nearest_jit = jax.jit(lambda x, y, mask, spheres: _nearest(*_prepare(x, y), mask, spheres),
                        static_argnums=3)
 
@@ -647,16 +689,20 @@ def separation(x: Capsule, y: Capsule) -> Separation:
         surfaces, and the unit `normal` (..., 3) from x towards y.
     """
     x, y = as_capsule(x, "x"), as_capsule(y, "y")
-    _checks.broadcast_batch("separation(x, y)", _batch_shape(x), _batch_shape(y))
+    bx, by = _batch_shape(x), _batch_shape(y)
+    if bx != by:
+        _checks.broadcast_named(("x", bx), ("y", by))
     return _separation_jit(x, y)
 
 
 def _check_sets(x, y):
     x, y = as_capsule(x, "x"), as_capsule(y, "y")
     bx, by = _batch_shape(x), _batch_shape(y)
-    if not bx or not by:
-        raise ValueError("x and y need a set axis: shapes (..., N) and (..., M)")
-    _checks.broadcast_batch("x and y leading dims", bx[:-1], by[:-1])
+    for name, shape in (("x", bx), ("y", by)):
+        if not shape:
+            raise ValueError(f"{name}: needs a set axis (x (..., N) and y (..., M)), got a "
+                             "single capsule")
+    _checks.broadcast_named(("x", bx[:-1]), ("y", by[:-1]))
     return x, y
 
 
@@ -677,19 +723,24 @@ def nearest(x: Capsule, y: Capsule, mask=None) -> Nearest:
 
     Returns:
         Nearest: `index` (..., N), `separation` (..., N) with witnesses and gradients of the
-        winning pair, `valid` (..., N). Entries with no valid partner have distance NO_CONTACT.
+        winning pair, `valid` (..., N). Entries with no valid partner (every pair masked out,
+        or an empty y, M = 0) have distance NO_CONTACT, valid False and index 0.
     """
     x, y = _check_sets(x, y)
+    bx, by = _batch_shape(x), _batch_shape(y)
     if mask is not None:
         mask = _checks.as_array("mask", mask)
         if np.ndim(mask) == 0 or mask.dtype != np.bool_:
             raise TypeError(f"mask: expected a bool array, got dtype {mask.dtype}")
-        bx, by = _batch_shape(x), _batch_shape(y)
-        pair_shape = (*np.broadcast_shapes(bx[:-1], by[:-1]), bx[-1], by[-1])
-        try:
-            jnp.broadcast_shapes(mask.shape, pair_shape)
-        except ValueError as err:
-            raise ValueError(f"mask: shape {mask.shape} does not broadcast to the pair shape "
-                             f"{pair_shape}") from err
+        pair_shape = (*_checks.broadcast_batch("x and y", bx[:-1], by[:-1]), bx[-1], by[-1])
+        if _checks._broadcast(tuple(mask.shape), pair_shape) != pair_shape:
+            raise ValueError(f"mask: shape {tuple(mask.shape)} does not broadcast to the pair "
+                             f"shape {pair_shape}")
+    if by[-1] == 0:
+        # An empty set: one masked-out stand-in, so that every entry is "no partner".
+        dtype = _checks.float_dtype(y.a, y.b, y.radius)
+        zero = np.zeros((*by[:-1], 1), dtype)
+        y = Capsule(zero[..., None].repeat(3, -1), zero[..., None].repeat(3, -1), zero)
+        mask = np.zeros((1,), bool)
     # Spheres for y (known here, from concrete values): the point-segment kernels.
     return _nearest_jit(x, y, mask, _all_spheres(y))

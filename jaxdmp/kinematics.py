@@ -170,8 +170,13 @@ class Chain:
         if origins.shape != (n, 4, 4) or axes.shape != (n, 3):
             raise ValueError(f"origins must be ({n}, 4, 4) and axes ({n}, 3), got "
                              f"{origins.shape} and {axes.shape}")
-        if not (np.all(np.isfinite(origins)) and np.all(np.isfinite(axes))):
-            raise ValueError("origins and axes must be finite")
+        for f in range(n):
+            for what, v in (("origin", origins[f]), ("axis", axes[f])):
+                if not np.all(np.isfinite(v)):
+                    joint = "the root frame" if f == 0 else f"the joint of frame " \
+                        f"{frame_names[f]!r}"
+                    raise ValueError(f"origins, axes: {what} of {joint} must be finite, got "
+                                     f"{v.tolist()}")
         norms = np.linalg.norm(axes, axis=-1)
         for f in movable:
             if norms[f] < 1e-12:
@@ -194,9 +199,11 @@ class Chain:
         lo = np.where(limited, lo, -np.inf)
         hi = np.where(limited, hi, np.inf)
         vel = np.where(np.isnan(vel), np.inf, vel)
+        # NumPy arrays (of JAX's default precision): building a model starts no JAX backend,
+        # so `jaxdmp.synchronous_dispatch()` may still follow it.
         return cls(
-            origins=jnp.asarray(origins), axes=jnp.asarray(axes), lower=jnp.asarray(lo),
-            upper=jnp.asarray(hi), limited=jnp.asarray(limited), velocity=jnp.asarray(vel),
+            origins=_host(origins), axes=_host(axes), lower=_host(lo), upper=_host(hi),
+            limited=_host(limited), velocity=_host(vel),
             frame_names=frame_names, joint_names=joint_names, joint_types=joint_types,
             parents=parents, q_index=q_index,
         )
@@ -205,12 +212,71 @@ class Chain:
 # ------------------------------------------------------------------ sin/cos (float32, fast)
 
 
+def _turn_table() -> np.ndarray:
+    """(4, 256) float32: for each biased float32 exponent b, frac(2^(b - 150) / (2 pi)) in
+    turns, truncated to 48 bits and split into four 12-bit integers n_1..n_4 (the fraction is
+    sum_i n_i 2^(-12 i)). 1 / (2 pi) from Machin's formula in 400-bit integer arithmetic."""
+    bits = 400
+    one = 1 << bits
+
+    def atan_inv(k):  # atan(1 / k) * 2^bits
+        total, term, n, sign = 0, one // k, 1, 1
+        while term:
+            total += sign * (term // n)
+            term //= k * k
+            n += 2
+            sign = -sign
+        return total
+
+    two_pi = 2 * (16 * atan_inv(5) - 4 * atan_inv(239))  # 2 pi * 2^bits
+    inv = (one << bits) // two_pi  # 2^bits / (2 pi)
+    out = np.zeros((4, 256), np.float32)
+    for b in range(256):
+        frac = (inv << b) % (1 << (bits + 150))  # frac(2^(b - 150) / (2 pi)) * 2^(bits + 150)
+        top = frac >> (bits + 150 - 48)
+        for i in range(4):
+            out[i, b] = (top >> (36 - 12 * i)) & 0xFFF
+    return out
+
+
+_TURNS = _turn_table()
+_LARGE_ANGLE = 8192.0  # rad: below, Cody-Waite's products are exact (|j| < 2^13)
+
+
+def _reduce_large(x):
+    """float32 x -> x - 2 pi round(x / 2 pi) in [-pi, pi], exact to ~1e-6 rad for every
+    finite x (Payne-Hanek): x = M 2^(b - 150) with a 24-bit integer M, and the fraction of
+    x / (2 pi) = M frac(2^(b - 150) / (2 pi)) is a sum of exact products of 12-bit halves of M
+    with the 12-bit pieces of a per-exponent table (the table's integer turns drop out)."""
+    f32 = np.float32
+    bits = jax.lax.bitcast_convert_type(jnp.abs(x), jnp.int32)
+    b = bits >> 23
+    m = (bits & 0x7FFFFF) | 0x800000
+    mh = (m >> 12).astype(jnp.float32)
+    ml = (m & 0xFFF).astype(jnp.float32)
+    rows = jnp.asarray(_TURNS.T)[b]  # one gather of (..., 4): each gather is a kernel
+    n1, n2, n3, n4 = (rows[..., i] for i in range(4))
+    wrap = lambda v: v - jnp.round(v)  # noqa: E731  (exact for these products)
+    coarse = wrap(wrap(ml * n1 * f32(2.0**-12)) + wrap(mh * n2 * f32(2.0**-12)))
+    fine = wrap(ml * n2 * f32(2.0**-24)) + wrap(mh * n3 * f32(2.0**-24))
+    tiny = (ml * n3 + mh * n4) * f32(2.0**-36)
+    turns = wrap(coarse + (fine + tiny))
+    return jnp.where(x < 0, -turns, turns) * f32(2 * np.pi)
+
+
 @jax.custom_jvp
 def _sincos_poly(x):
     """sin and cos of float32 x by Cody-Waite reduction to [-pi/4, pi/4] and Cephes' minimax
-    polynomials. Absolute error < 1e-7 for |x| < 8192 (beyond that a float32 angle itself is
-    only known to ~1e-3 rad)."""
+    polynomials. Absolute error < 1e-7 for |x| < 8192; larger angles are first reduced to
+    [-pi, pi] exactly (`_reduce_large`, within ~1e-6 rad of the float64 reduction), so that
+    every finite float32 angle gives sin^2 + cos^2 = 1 (orthonormal poses). The derivative
+    rule is the plain (c dx, -s dx): the reduction has derivative 1."""
     f32 = np.float32
+    # The exact reduction is ~50 small kernels: a one-arm FK call (launch-bound) runs it
+    # only when some angle needs it (under vmap the cond becomes a select of both).
+    x = jax.lax.cond(jnp.any(jnp.abs(x) >= f32(_LARGE_ANGLE)),
+                     lambda x: jnp.where(jnp.abs(x) < f32(_LARGE_ANGLE), x, _reduce_large(x)),
+                     lambda x: x, x)
     j = jnp.round(x * f32(2 / np.pi))
     r = x - j * f32(1.5703125)  # pi/2 split in three parts: exact products for |j| < 2^13
     r = r - j * f32(4.837512969970703125e-4)
@@ -297,7 +363,7 @@ def _joint_values(chain: Chain, q):
     return c, s, jnp.stack(disp)
 
 
-def _fk(chain: Chain, q, base, out=None, components: bool = False):
+def _fk(chain: Chain, q, base, out=None, components: bool = False, unroll: bool = False):
     """q (..., dof), base None or (..., 4, 4) -> (..., F, 4, 4) world poses.
 
     `components` (static): return the poses' top three rows as nested lists [f][row][col]
@@ -307,6 +373,9 @@ def _fk(chain: Chain, q, base, out=None, components: bool = False):
     into (every slot is written before it is read, so its values do not matter): donated by
     the caller, XLA reuses its memory for the result instead of allocating a fresh one
     (stacked results only: with `components` it is not written).
+
+    `unroll` (static, with `components`): the serial chain's scan unrolled in the forward
+    pass (one configuration is launch-bound: the loop ran ~30 kernels a frame).
 
     Derivatives come from the joint twists (`_fk_jvp`), not from differentiating the loop:
     reverse mode through the loop carried the whole pose buffer through every iteration and
@@ -327,7 +396,7 @@ def _fk(chain: Chain, q, base, out=None, components: bool = False):
     @jax.custom_jvp
     def fk(q, base, out, m):
         if components:
-            return _fk_components(with_model(m), q, base)
+            return _fk_components(with_model(m), q, base, unroll)
         return _fk_loop(with_model(m), q, base, out)
 
     def rule(primals, tangents):
@@ -418,6 +487,13 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
     return poses, d_poses
 
 
+def _host(x):
+    """A concrete model constant as a NumPy array of JAX's default precision (float32 unless
+    x64 is enabled, as `jnp.asarray` would make it), without starting a JAX backend."""
+    x = np.asarray(x)
+    return x.astype(jax.dtypes.canonicalize_dtype(x.dtype), copy=False)
+
+
 def _concrete_or_array(x, dtype=None):
     """x as a NumPy array when concrete (its arithmetic then folds at trace time, and
     `_lincomb` can skip its zeros), else as the traced array."""
@@ -455,7 +531,7 @@ def _pose_components(poses):
             for f in range(poses.shape[-3])]
 
 
-def _fk_components(chain: Chain, q, base):
+def _fk_components(chain: Chain, q, base, unroll: bool = False):
     """The forward pass of `_fk(..., components=True)`: `_pose_components` lists.
 
     A serial chain is one `lax.scan` over its frames whose carry is the parent's 12 pose
@@ -490,7 +566,7 @@ def _fk_components(chain: Chain, q, base):
 
     # 12 outputs, not one stacked (12, ...) array: XLA:CPU emits the 12 products as
     # separate kernels either way, and the stack adds an unfused concatenate per frame.
-    _, poses = jax.lax.scan(body, root, (c, s, d, coeffs))  # [r][k] of (F, ...)
+    _, poses = jax.lax.scan(body, root, (c, s, d, coeffs), unroll=unroll)  # [r][k] of (F, ...)
     return [[[poses[r][k][f] for k in range(4)] for r in range(3)]
             for f in range(chain.n_frames)]
 
@@ -703,14 +779,13 @@ def _check_chain(chain):
         raise TypeError(f"chain: expected a jaxdmp.Chain, got {type(chain).__name__}")
 
 
-def _arrayish(x):
-    """Python lists and scalars as numpy arrays (so that their dtype can be inferred)."""
-    if x is None or hasattr(x, "dtype"):
-        return x
-    try:
-        return np.asarray(x)
-    except (TypeError, ValueError) as err:
-        raise TypeError(f"expected a numeric array, got {type(x).__name__}") from err
+def _arrayish(x, name: str = "q"):
+    """Python lists and scalars as numpy arrays (so that their dtype can be inferred); a
+    TypeError naming `name` for str, None, complex and other non-real input."""
+    if isinstance(x, jax.Array | np.ndarray) and x.dtype.kind == "f":
+        return x  # the common case, first
+    x = _checks.as_array(name, x)
+    return np.asarray(x) if isinstance(x, int | float) else x
 
 
 def _float_dtype(*xs):
@@ -731,8 +806,7 @@ def _as_float(name: str, x, dtype):
 
 
 def _check_finite(name: str, x):
-    if _checks.is_concrete(x) and not np.isfinite(np.asarray(x)).all():
-        raise ValueError(f"{name}: values must be finite (found NaN or inf)")
+    _checks.check_finite(name, x)
 
 
 def _check_vectors(name: str, x, size: int):
@@ -754,7 +828,9 @@ def prepare(chain: Chain, q, base=None, point=None):
     (q, base, point) with base/point None when not given. Shared with arm.py.
     """
     _check_chain(chain)
-    q, base, point = (_arrayish(a) for a in (q, base, point))
+    q = _arrayish(q, "q")
+    base = None if base is None else _arrayish(base, "base")
+    point = None if point is None else _arrayish(point, "point")
     given = [a for a in (q, base, point) if a is not None]
     dtype = _float_dtype(*given)
     q = _as_float("q", q, dtype)

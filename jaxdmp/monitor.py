@@ -76,16 +76,25 @@ def obstacles(capsules: Capsule, mask=None, capacity: int | None = None) -> Obst
     """Validated obstacle set from capsules (..., O), optionally padded to `capacity`.
 
     Padding adds masked-out zero-size spheres at the origin; a fixed capacity keeps one
-    compiled monitor for any number of obstacles up to it.
+    compiled monitor for any number of obstacles up to it. An empty set (O = 0, capacity 0 or
+    None) is valid: every entry point then reports no contact (distance `NO_CONTACT`).
+
+    Args:
+        capsules: Capsule (..., O), metres.
+        mask: optional bool (..., O), True for a present obstacle (default: all present).
+        capacity: optional int >= O: the obstacle axis is padded to it.
     """
-    caps = as_capsule(capsules, "obstacles")
+    caps = as_capsule(capsules, "capsules")
     shape = _batch_shape(caps)
     if not shape:
-        raise ValueError("obstacles: capsules need an obstacle axis, shape (..., O)")
-    mask = np.ones(shape, bool) if mask is None else _checks.as_array("mask", mask)
-    if mask.dtype != np.bool_ or np.shape(mask)[-1] != shape[-1]:
-        raise ValueError(f"mask: expected bool (..., {shape[-1]}), got {mask.dtype} "
-                         f"{np.shape(mask)}")
+        raise ValueError("capsules: need an obstacle axis, shape (..., O), got a single "
+                         "capsule (add one with capsule[None])")
+    if capacity is not None:
+        capacity = _checks.as_int("capacity", capacity, minimum=0)
+    mask = np.ones(shape, bool) if mask is None else _check_mask(mask, shape)
+    if _checks._broadcast(tuple(np.shape(mask)), shape) != shape:
+        raise ValueError(f"mask: shape {tuple(np.shape(mask))} does not broadcast to the "
+                         f"capsules' {shape}")
     dtype = _checks.float_dtype(caps.a, caps.b, caps.radius)
     a = jnp.broadcast_to(jnp.asarray(caps.a, dtype), (*shape, 3))
     b = jnp.broadcast_to(jnp.asarray(caps.b, dtype), (*shape, 3))
@@ -94,23 +103,56 @@ def obstacles(capsules: Capsule, mask=None, capacity: int | None = None) -> Obst
     if capacity is not None:
         extra = capacity - shape[-1]
         if extra < 0:
-            raise ValueError(f"capacity {capacity} is below the {shape[-1]} obstacles given")
+            raise ValueError(f"capacity: {capacity} is below the {shape[-1]} obstacles given")
         pad = [(0, 0)] * (len(shape) - 1) + [(0, extra)]
         a, b = jnp.pad(a, [*pad, (0, 0)]), jnp.pad(b, [*pad, (0, 0)])
         r, mask = jnp.pad(r, pad), jnp.pad(mask, pad)
     return Obstacles(Capsule(a, b, r), mask, _all_spheres(Capsule(a, b, r)))
 
 
+def _check_mask(mask, shape, name: str = "mask"):
+    """A bool mask whose shape broadcasts to `shape` (..., O) with the same last axis O."""
+    mask = _checks.as_array(name, mask)
+    if isinstance(mask, bool) or np.ndim(mask) == 0 or mask.dtype != np.bool_:
+        raise TypeError(f"{name}: expected a bool array (..., {shape[-1]}), got "
+                        f"{getattr(mask, 'dtype', type(mask).__name__)} of shape "
+                        f"{tuple(np.shape(mask))}")
+    if np.shape(mask)[-1] != shape[-1] or _checks._broadcast(tuple(np.shape(mask)),
+                                                              tuple(shape)) is None:
+        raise ValueError(f"{name}: expected shape (..., {shape[-1]}) broadcasting with the "
+                         f"capsules' {tuple(shape)}, got {tuple(np.shape(mask))}")
+    return mask
+
+
 def _check_obstacles(obs, name: str = "obstacles") -> None:
-    """The Python-boundary checks of an Obstacles: capsule fields, and `spheres` True only
-    for spheres (a == b; checked when concrete)."""
+    """The Python-boundary checks of an Obstacles: capsule fields, the mask, and `spheres`
+    True only for spheres (a == b; checked when concrete)."""
     if not isinstance(obs, Obstacles):
-        raise TypeError(f"{name}: expected jaxdmp.Obstacles (see jaxdmp.obstacles)")
-    as_capsule(obs.capsules, name)
+        raise TypeError(f"{name}: expected jaxdmp.Obstacles (see jaxdmp.obstacles), got "
+                        f"{type(obs).__name__}")
+    as_capsule(obs.capsules, f"{name}.capsules")
     c = obs.capsules
+    shape = _batch_shape(c)
+    if not shape:
+        raise ValueError(f"{name}.capsules: need an obstacle axis, shape (..., O)")
+    _check_mask(obs.mask, shape, f"{name}.mask")
     if obs.spheres and _checks.is_concrete(c.a) and _checks.is_concrete(c.b) \
             and not _all_spheres(c):
         raise ValueError(f"{name}: spheres=True but some capsules have a != b")
+
+
+def _nonempty(obs: Obstacles) -> Obstacles:
+    """`obs`, or for an empty set (capacity 0) one masked-out stand-in: the kernels select
+    over the obstacle axis, and "every obstacle masked out" is the no-contact case they
+    handle (an empty axis would have no entry to select)."""
+    if np.shape(obs.mask)[-1] > 0:
+        return obs
+    c = obs.capsules
+    lead = tuple(np.shape(obs.mask)[:-1])
+    dtype = _checks.float_dtype(c.a, c.b, c.radius)
+    zero = np.zeros((*lead, 1), dtype)
+    point = np.zeros((*lead, 1, 3), dtype)
+    return Obstacles(Capsule(point, point, zero), np.zeros((*lead, 1), bool), True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,7 +297,16 @@ def _distances(arm, q, obs: Obstacles, base, config: MonitorConfig) -> Distances
                      res.clearance)
 
 
+def _check_arm(arm, name: str = "arm"):
+    """An Arm-like model: the attributes every entry point reads."""
+    if not all(hasattr(arm, k) for k in ("kinematics", "dof", "n_links")):
+        raise TypeError(f"{name}: expected a jaxdmp.Arm or FunctionalArm (a model with "
+                        f"kinematics(q, base), dof and n_links), got {type(arm).__name__}")
+    return arm
+
+
 def _check_arm_inputs(arm, q, base):
+    _check_arm(arm)
     q = _checks.as_array("q", q)
     _checks.check_last_axis("q", q, arm.dof)
     if np.ndim(q) < 2:
@@ -287,16 +338,28 @@ def monitor(arm, q, obstacles: Obstacles, base=None,
     Returns:
         MonitorResult; see its fields for shapes.
     """
-    if not isinstance(obstacles, Obstacles):
-        raise TypeError(f"obstacles: expected jaxdmp.Obstacles, got {type(obstacles).__name__}"
-                        " (build one with jaxdmp.obstacles(capsules, mask))")
     q, base = _check_arm_inputs(arm, q, base)
-    as_capsule(obstacles.capsules, "obstacles")
+    _check_obstacles(obstacles)
+    _check_config(config, arm)
+    res = _monitor_jit(arm, q, _nonempty(obstacles), base, config)
+    if res.all_obstacles is not None and obstacles.capacity == 0:  # the stand-in's column
+        res = res._replace(all_obstacles=jax.tree.map(
+            lambda v: v[..., :0] if v.ndim == res.clearance.ndim + 2 else v[..., :0, :],
+            res.all_obstacles))
+    return res
+
+
+def _check_config(config, arm):
+    if not isinstance(config, MonitorConfig):
+        raise TypeError(f"config: expected jaxdmp.MonitorConfig, got {type(config).__name__}")
     if config.links is not None:
+        if not all(isinstance(i, int | np.integer) and not isinstance(i, bool)
+                   for i in config.links):
+            raise TypeError(f"config.links: expected link indices (ints), got {config.links}")
         bad = [i for i in config.links if not 0 <= i < arm.n_links]
-        if bad:
-            raise ValueError(f"config.links: {bad} out of range for {arm.n_links} links")
-    return _monitor_jit(arm, q, obstacles, base, config)
+        if bad or not config.links:
+            raise ValueError(f"config.links: {bad or 'an empty tuple'} out of range for "
+                             f"{arm.n_links} links")
 
 
 def synchronous_dispatch() -> None:
@@ -308,18 +371,31 @@ def synchronous_dispatch() -> None:
     step itself (~35 us inline; `python -m benchmarks.table1` measures both). Batched work
     (thousands of scenes) loses nothing measurable either way.
 
-    This is JAX's own `jax_cpu_enable_async_dispatch` option, which is read when the CPU
-    backend starts: call this before the process's first JAX computation. Raises RuntimeError
-    when the backend already runs with asynchronous dispatch.
+    This is JAX's own `jax_cpu_enable_async_dispatch` option, which JAX reads once, when its
+    CPU backend starts (the first JAX array or computation of the process; it cannot be
+    changed afterwards). The rule: call this before creating any JAX array. Building models
+    does not count: `kinova_gen3_arm`, `load_urdf`, `Arm.create` and the `Monitor` and
+    `Controller` constructors keep their constants in NumPy and start no backend, so
+
+        import jaxdmp
+        arm = jaxdmp.kinova_gen3_arm()
+        jaxdmp.synchronous_dispatch()   # fine: still before the first JAX array
+        dmp, gains = jaxdmp.dmp_params(), jaxdmp.gains()   # these make JAX arrays
+
+    works; after `jaxdmp.gains()`, `jaxdmp.obstacles(...)`, `jnp.asarray` or any computation
+    it raises RuntimeError (the backend then already runs with asynchronous dispatch).
+    The environment variable JAX_CPU_ENABLE_ASYNC_DISPATCH=false does the same from process
+    start.
     """
     if not jax.config.read("jax_cpu_enable_async_dispatch"):
         return
     if _checks.backend_started():
         raise RuntimeError(
-            "synchronous_dispatch() must run before the first JAX computation of the process "
-            "(the CPU backend already started with asynchronous dispatch); call it right "
-            "after `import jaxdmp`, or set JAX_CPU_ENABLE_ASYNC_DISPATCH=false in the "
-            "environment")
+            "synchronous_dispatch() must run before the first JAX computation of the process, "
+            "and creating a JAX array counts (the CPU backend already started with "
+            "asynchronous dispatch; JAX reads the option only then): call it right after "
+            "`import jaxdmp` or after building the arm, before jaxdmp.gains / dmp_params / "
+            "obstacles; or set JAX_CPU_ENABLE_ASYNC_DISPATCH=false in the environment")
     jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
@@ -345,13 +421,29 @@ class Monitor:
 
     def __init__(self, arm, capacity: int = 64, n_arms: int = 1, bases=None,
                  config: MonitorConfig = MonitorConfig(), dtype=np.float32):
+        _check_arm(arm)
+        capacity = _checks.as_int("capacity", capacity, minimum=0)  # 0: grows on first add
+        n_arms = _checks.as_int("n_arms", n_arms, minimum=1)
+        _check_config(config, arm)
+        try:
+            self.dtype = np.dtype(dtype)
+        except TypeError as err:
+            raise TypeError(f"dtype: expected a floating dtype, got {dtype!r}") from err
+        if self.dtype.kind != "f":
+            raise TypeError(f"dtype: expected a floating dtype, got {self.dtype}")
         self.arm = arm
         self.config = config
-        self.dtype = np.dtype(dtype)
+        self.n_arms = n_arms
         self._q = np.zeros((n_arms, arm.dof), self.dtype)
-        base = np.asarray(arm.base, self.dtype)
-        self._base = (np.broadcast_to(base, (n_arms, 4, 4)).copy() if bases is None
-                      else np.asarray(bases, self.dtype).reshape(n_arms, 4, 4))
+        if bases is None:
+            base = np.asarray(getattr(arm, "base", np.eye(4)), self.dtype)
+            self._base = np.broadcast_to(base, (n_arms, 4, 4)).copy()
+        else:
+            bases = self._host("bases", bases)
+            if bases.shape not in ((n_arms, 4, 4), (4, 4)) and not (
+                    n_arms == 1 and bases.shape == (1, 4, 4)):
+                raise ValueError(f"bases: expected shape ({n_arms}, 4, 4), got {bases.shape}")
+            self._base = np.broadcast_to(bases, (n_arms, 4, 4)).copy()
         self._alloc(capacity)
         self._device = None  # (Obstacles, base) on the device, None after a change
         self._result = None
@@ -373,7 +465,7 @@ class Monitor:
         self._device = None
         for name in ("_a", "_b", "_r", "_mask"):
             old = getattr(self, name)
-            new = np.zeros((2 * old.shape[0], *old.shape[1:]), old.dtype)
+            new = np.zeros((max(1, 2 * old.shape[0]), *old.shape[1:]), old.dtype)
             new[: old.shape[0]] = old
             setattr(self, name, new)
 
@@ -381,15 +473,27 @@ class Monitor:
     def capacity(self) -> int:
         return self._r.shape[0]
 
+    def _host(self, name, x, shape=None):
+        """x as a finite host array of this monitor's dtype, checked like every entry point."""
+        x = _checks.as_array(name, x)
+        if shape is not None:
+            _checks.check_shape(name, x, shape)
+        _checks.check_finite(name, x)
+        if not _checks.is_concrete(x):
+            raise TypeError(f"{name}: the Monitor stores values on the host; got a traced "
+                            "value (call jaxdmp.monitor inside jit instead)")
+        return np.asarray(x, self.dtype)
+
+    def _arm_index(self, arm) -> int:
+        return _checks.as_int("arm", arm, minimum=0, maximum=self.n_arms - 1)
+
     def add_capsule(self, a, b, radius) -> int:
-        """Adds a capsule obstacle; returns its handle (a slot index)."""
-        a, b = np.asarray(a, self.dtype), np.asarray(b, self.dtype)
-        if a.shape != (3,) or b.shape != (3,):
-            raise ValueError(f"a, b: expected shape (3,), got {a.shape} and {b.shape}")
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-            raise ValueError("a, b: values must be finite")
-        if not (np.isfinite(radius) and radius >= 0):
-            raise ValueError(f"radius: must be finite and non-negative, got {radius}")
+        """Adds a capsule obstacle (endpoints a, b (3,), radius, metres); returns its handle
+        (a slot index)."""
+        return self._add(self._host("a", a, (3,)), self._host("b", b, (3,)),
+                         _checks.as_scalar("radius", radius, nonnegative=True))
+
+    def _add(self, a, b, radius) -> int:
         free = np.flatnonzero(~self._mask)
         if free.size == 0:
             self._grow()
@@ -400,29 +504,29 @@ class Monitor:
         return h
 
     def add_sphere(self, center, radius) -> int:
-        """Adds a sphere obstacle; returns its handle."""
-        return self.add_capsule(center, center, radius)
+        """Adds a sphere obstacle (center (3,), radius, metres); returns its handle."""
+        center = self._host("center", center, (3,))
+        return self._add(center, center, _checks.as_scalar("radius", radius, nonnegative=True))
 
     def move(self, handle: int, a, b=None):
         """Moves obstacle `handle` to endpoints (a, b) (a sphere: centre a)."""
-        self._check_handle(handle)
-        a = np.asarray(a, self.dtype)
-        b = a if b is None else np.asarray(b, self.dtype)
-        if a.shape != (3,) or b.shape != (3,) or not (np.all(np.isfinite(a))
-                                                      and np.all(np.isfinite(b))):
-            raise ValueError("a, b: expected finite points of shape (3,)")
+        handle = self._check_handle(handle)
+        a = self._host("a", a, (3,))
+        b = a if b is None else self._host("b", b, (3,))
         self._a[handle], self._b[handle] = a, b
         self._device = None
 
     def remove(self, handle: int):
         """Removes obstacle `handle` (its slot is reused by later additions)."""
-        self._check_handle(handle)
+        handle = self._check_handle(handle)
         self._mask[handle] = False
         self._device = None
 
-    def _check_handle(self, handle):
+    def _check_handle(self, handle) -> int:
+        handle = _checks.as_int("handle", handle)
         if not (0 <= handle < self.capacity and self._mask[handle]):
-            raise KeyError(f"no obstacle with handle {handle}")
+            raise KeyError(f"handle: no obstacle with handle {handle}")
+        return handle
 
     @property
     def obstacles(self) -> Obstacles:
@@ -431,25 +535,19 @@ class Monitor:
     # ------------------------------------------------------------ arms
     def update_pose(self, q, arm: int = 0):
         """Sets the joint positions (dof,) of arm `arm` (radians)."""
-        q = np.asarray(q, self.dtype)
-        if q.shape != (self.arm.dof,):
-            raise ValueError(f"q: expected shape ({self.arm.dof},), got {q.shape}")
-        if not np.all(np.isfinite(q)):
-            raise ValueError("q: values must be finite")
-        self._q[arm] = q
+        arm = self._arm_index(arm)
+        self._q[arm] = self._host("q", q, (self.arm.dof,))
 
     def set_base(self, pose, arm: int = 0):
         """Sets the (4, 4) base pose of arm `arm`."""
-        pose = np.asarray(pose, self.dtype)
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise ValueError("pose: expected a finite (4, 4) homogeneous transform")
-        self._base[arm] = pose
+        arm = self._arm_index(arm)
+        self._base[arm] = self._host("pose", pose, (4, 4))
         self._device = None
 
     def _device_state(self):
         """(Obstacles, base) as device arrays, uploaded once per change."""
         if self._device is None:
-            self._device = jax.device_put((self.obstacles, self._base))
+            self._device = jax.device_put((_nonempty(self.obstacles), self._base))
         return self._device
 
     # ------------------------------------------------------------ queries

@@ -28,9 +28,9 @@ from jaxdmp.control import (
     _point_step_components,
     arm_step,
 )
-from jaxdmp.dmp import DMP
+from jaxdmp.dmp import DMP, _as_dmp, check_stable
 from jaxdmp.geometry import Capsule, _split
-from jaxdmp.monitor import Obstacles, _check_arm_inputs, _check_obstacles
+from jaxdmp.monitor import Obstacles, _check_arm_inputs, _check_obstacles, _nonempty
 
 __all__ = ["Scenario", "Trajectory", "rollout", "scenario"]
 
@@ -63,11 +63,22 @@ class Scenario:
 def scenario(start, goal, obstacles: Obstacles, goal_velocity=None, obstacle_velocity=None,
              base=None) -> Scenario:
     """A validated Scenario; the goal velocity defaults to zero, the obstacle velocity to None
-    (a static world)."""
+    (a static world).
+
+    Args:
+        start: (..., A, dof) joint positions (arms) or (..., 3) a free point's start, m.
+        goal: (..., [A,] 3) goal at t = 0, m.
+        obstacles: Obstacles (..., O) (O = 0: an empty world).
+        goal_velocity: optional, goal's shape, m/s.
+        obstacle_velocity: optional (..., O, 3), m/s.
+        base: optional (..., A, 4, 4) arm base poses.
+    """
     _check_obstacles(obstacles)
     dtype = _checks.float_dtype(_checks.as_array("start", start), _checks.as_array("goal", goal))
     start = _checks.check_finite("start", _checks.as_float_array("start", start, dtype))
     goal = _checks.check_finite("goal", _checks.as_float_array("goal", goal, dtype))
+    if start.ndim == 0:
+        raise ValueError("start: expected (..., 3) or (..., A, dof), got a scalar")
     _checks.check_last_axis("goal", goal, 3)
     gv = jnp.zeros_like(goal) if goal_velocity is None else _checks.check_finite(
         "goal_velocity", _checks.as_float_array("goal_velocity", goal_velocity, dtype))
@@ -83,6 +94,7 @@ def scenario(start, goal, obstacles: Obstacles, goal_velocity=None, obstacle_vel
                              f"{np.shape(ov)}")
     if base is not None:
         base = _checks.check_finite("base", _checks.as_float_array("base", base, dtype))
+        _checks.check_shape("base", base, (..., 4, 4))
     return Scenario(start, goal, gv, obstacles, ov, base)
 
 
@@ -219,34 +231,73 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
 _rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config"))
 
 
-def _check_stable(dmp: DMP, dt: float):
-    """Semi-implicit Euler of the spring-damper needs dt sqrt(K) / tau and dt D / tau well
-    below 2; refuse steps past 1 with a clear message instead of an overflow later."""
-    arrays = (dmp.K, dmp.D, dmp.tau)
-    if not all(_checks.is_concrete(a) for a in arrays):
-        return
-    k, d, tau = (np.asarray(a, np.float64) for a in arrays)
-    tau_min = float(np.min(tau))
-    worst = dt * max(float(np.max(np.sqrt(np.maximum(k, 0.0)))), float(np.max(d))) / tau_min
-    if not worst < 1.0:
-        raise ValueError(f"dt = {dt} s is too large for these gains: dt * max(sqrt(K), D) / tau"
-                         f" = {worst:.3g} must be < 1 for a stable integration; use a smaller dt")
+_check_stable = check_stable  # the stability rule lives with the DMP (`dmp.check_stable`)
+
+
+def _check_gains(g) -> None:
+    if not isinstance(g, Gains):
+        raise TypeError(f"gains: expected jaxdmp.Gains (see jaxdmp.gains), got "
+                        f"{type(g).__name__}")
+    for f in dataclasses.fields(Gains):
+        _checks.check_finite(f"gains.{f.name}", _checks.as_array(f"gains.{f.name}",
+                                                                 getattr(g, f.name)))
 
 
 def _check_call(dmp, gains, scenario, steps, dt):
     """The argument checks every rollout entry point makes first (`rollout`,
-    `sharding.sharded_rollout`): types, steps, dt, and the integration's stability."""
+    `sharding.sharded_rollout`, `tuning.evaluate`, `tuning.tune`): types, steps, dt, and
+    the integration's stability. Returns (steps as an int, dt as a float or a tracer)."""
     if not isinstance(scenario, Scenario):
-        raise TypeError("scenario: expected jaxdmp.Scenario (see jaxdmp.scenario)")
-    if not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps: expected an int >= 1, got {steps!r}")
-    if not (np.isscalar(dt) and np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt: expected a positive finite number of seconds, got {dt!r}")
-    if not isinstance(dmp, DMP) or dmp.dim != 3:
-        raise ValueError("dmp: expected a jaxdmp.DMP of dimension 3")
-    if not isinstance(gains, Gains):
-        raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
-    _check_stable(dmp, dt)
+        raise TypeError(f"scenario: expected jaxdmp.Scenario (see jaxdmp.scenario), got "
+                        f"{type(scenario).__name__}")
+    steps = _checks.as_int("steps", steps, minimum=1)
+    dt = _checks.as_scalar("dt", dt, positive=True)
+    if not isinstance(dmp, DMP):
+        raise TypeError(f"dmp: expected a jaxdmp.DMP (see jaxdmp.dmp_params), got "
+                        f"{type(dmp).__name__}")
+    _as_dmp(dmp, None)  # its fields' shapes and values
+    if dmp.dim != 3:
+        raise ValueError(f"dmp: expected a DMP of dimension 3, got dim = {dmp.dim}")
+    _check_gains(gains)
+    check_stable(dmp, dt)
+    return steps, dt
+
+
+def _check_scenario(sc: Scenario, arm) -> None:
+    """A Scenario's fields, also when it was built by hand (not through `scenario`)."""
+    _check_obstacles(sc.obstacles, "scenario.obstacles")
+    start = _checks.as_array("scenario.start", sc.start)
+    goal = _checks.as_array("scenario.goal", sc.goal)
+    if arm is None:
+        _checks.check_last_axis("scenario.start", start, 3)
+    else:
+        _check_arm_inputs(arm, start, sc.base)
+    _checks.check_last_axis("scenario.goal", goal, 3)
+    lead = (("scenario.start", np.shape(start)[:-1]), ("scenario.goal", np.shape(goal)[:-1]))
+    _checks.check_finite("scenario.start", start)
+    _checks.check_finite("scenario.goal", goal)
+    gv = _checks.check_finite("scenario.goal_velocity", _checks.as_array(
+        "scenario.goal_velocity", sc.goal_velocity))
+    if np.shape(gv) != np.shape(goal):
+        raise ValueError(f"scenario.goal_velocity: expected the goal's shape {np.shape(goal)}, "
+                         f"got {np.shape(gv)}")
+    n_obs = np.shape(sc.obstacles.mask)[-1]
+    if sc.obstacle_velocity is not None:
+        ov = _checks.check_finite("scenario.obstacle_velocity", _checks.as_array(
+            "scenario.obstacle_velocity", sc.obstacle_velocity))
+        _checks.check_shape("scenario.obstacle_velocity", ov, (..., n_obs, 3))
+    _checks.broadcast_named(*lead)
+
+
+def _without_empty_world(sc: Scenario) -> Scenario:
+    """An empty obstacle set (O = 0) as one masked-out stand-in: the kernels select the
+    nearest obstacle, and "every obstacle masked out" is the no-contact case they handle."""
+    if np.shape(sc.obstacles.mask)[-1] > 0:
+        return sc
+    ov = sc.obstacle_velocity
+    if ov is not None:
+        ov = np.zeros((*np.shape(ov)[:-2], 1, 3), _checks.float_dtype(ov))
+    return dataclasses.replace(sc, obstacles=_nonempty(sc.obstacles), obstacle_velocity=ov)
 
 
 def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, arm=None,
@@ -270,18 +321,20 @@ def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, a
     Returns:
         Trajectory (time-major).
     """
-    _check_call(dmp, gains, scenario, steps, dt)
-    if arm is None:
-        _checks.check_last_axis("scenario.start", scenario.start, 3)
-    else:
-        _check_arm_inputs(arm, scenario.start, scenario.base)
+    steps, dt = _check_call(dmp, gains, scenario, steps, dt)
+    _check_scenario(scenario, arm)
+    if not isinstance(config, ControlConfig):
+        raise TypeError(f"config: expected jaxdmp.ControlConfig, got {type(config).__name__}")
     if goal_traj is not None:
         goal_traj = _checks.check_finite("goal_traj", _checks.as_float_array(
-            "goal_traj", goal_traj, scenario.goal.dtype))
-        if goal_traj.shape[0] != steps or goal_traj.shape[-1] != 3:
+            "goal_traj", goal_traj, _checks.float_dtype(scenario.goal)))
+        if goal_traj.ndim < 2 or goal_traj.shape[0] != steps or goal_traj.shape[-1] != 3:
             raise ValueError(f"goal_traj: expected ({steps}, ..., 3), got {goal_traj.shape}")
     if obstacle_traj is not None:
-        if not isinstance(obstacle_traj, Obstacles) or obstacle_traj.mask.shape[0] != steps:
+        if not isinstance(obstacle_traj, Obstacles) or np.ndim(obstacle_traj.mask) < 2 \
+                or np.shape(obstacle_traj.mask)[0] != steps:
             raise ValueError(f"obstacle_traj: expected Obstacles with a leading axis of {steps}")
         _check_obstacles(obstacle_traj, "obstacle_traj")
-    return _rollout_jit(arm, dmp, gains, scenario, steps, dt, config, goal_traj, obstacle_traj)
+        obstacle_traj = _nonempty(obstacle_traj)
+    return _rollout_jit(arm, dmp, gains, _without_empty_world(scenario), steps, dt, config,
+                        goal_traj, obstacle_traj)

@@ -55,6 +55,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdmp import _checks
 from jaxdmp.geometry import Capsule, _separation
 from jaxdmp.monitor import Obstacles
 from jaxdmp.rollout import Scenario
@@ -112,17 +113,18 @@ class ObstacleSpec:
     tau: float = 1.0
 
     def __post_init__(self):
-        lo, hi = self.n_obstacles
-        if not (0 <= lo <= hi <= self.capacity) or self.capacity < 1:
+        capacity = _checks.as_int("capacity", self.capacity, minimum=1)
+        lo, hi = _int_pair("n_obstacles", self.n_obstacles)
+        if not (0 <= lo <= hi <= capacity):
             raise ValueError(f"n_obstacles {self.n_obstacles}: need 0 <= min <= max <= "
-                             f"capacity ({self.capacity}), capacity >= 1")
+                             f"capacity ({capacity})")
         for name in ("radius", "along", "offset", "half_length", "speed", "goal_speed"):
-            a, b = getattr(self, name)
-            if not (0.0 <= a <= b):
-                raise ValueError(f"{name}: expected 0 <= min <= max, got {(a, b)}")
+            _range(name, getattr(self, name))
         for name in ("on_line", "capsule"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name}: expected a probability, got {getattr(self, name)}")
+            _probability(name, getattr(self, name))
+        _checks.as_scalar("line_jitter", self.line_jitter, nonnegative=True)
+        _checks.as_scalar("keep_clear", self.keep_clear, nonnegative=True)
+        _checks.as_scalar("tau", self.tau, positive=True)
 
 
 class ScenarioInfo(NamedTuple):
@@ -141,11 +143,42 @@ class ScenarioInfo(NamedTuple):
     moving: jax.Array | None = None
 
 
+def _int_pair(name, v) -> tuple[int, int]:
+    if not isinstance(v, tuple | list) or len(v) != 2:
+        raise TypeError(f"{name}: expected a (min, max) pair of ints, got {v!r}")
+    return (_checks.as_int(f"{name}[0]", v[0]), _checks.as_int(f"{name}[1]", v[1]))
+
+
+def _range(name, v) -> tuple[float, float]:
+    """A (min, max) pair with 0 <= min <= max, finite."""
+    if not isinstance(v, tuple | list) or len(v) != 2:
+        raise TypeError(f"{name}: expected a (min, max) pair of numbers, got {v!r}")
+    a = _checks.as_scalar(f"{name}[0]", v[0])
+    b = _checks.as_scalar(f"{name}[1]", v[1])
+    if not 0.0 <= a <= b:
+        raise ValueError(f"{name}: expected 0 <= min <= max, got {(a, b)}")
+    return a, b
+
+
+def _probability(name, v) -> float:
+    v = _checks.as_scalar(name, v)
+    if not 0.0 <= v <= 1.0:
+        raise ValueError(f"{name}: expected a probability in [0, 1], got {v}")
+    return v
+
+
+def _float_dtype_arg(dtype):
+    return _checks.as_float_dtype("dtype", dtype)
+
+
 # ------------------------------------------------------------------------------ keys
 
 
 def split_key(seed: int, split: str = "train", family: str = "static") -> jax.Array:
     """The PRNG key of (seed, split, family): distinct hash chains for 'train' and 'test'."""
+    seed = _checks.as_int("seed", seed)
+    if not isinstance(split, str):
+        raise TypeError(f"split: expected one of {SPLITS}, got {type(split).__name__}")
     if split not in SPLITS:
         raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
     fam = _family_code(family)
@@ -154,6 +187,9 @@ def split_key(seed: int, split: str = "train", family: str = "static") -> jax.Ar
 
 
 def _family_code(family: str) -> int:
+    if not isinstance(family, str):
+        raise TypeError(f"family: expected one of {(*FAMILIES, 'mixed')}, got "
+                        f"{type(family).__name__}")
     if family == "mixed":
         return len(FAMILIES)
     if family not in FAMILIES:
@@ -423,9 +459,13 @@ _sample_arm_jit = jax.jit(sample_arm, static_argnames=(
     "sweep", "link_obstacles", "separation", "reach", "dtype"))
 
 
-def _check_batch(batch):
-    if not isinstance(batch, (int, np.integer)) or batch < 1:
-        raise ValueError(f"batch: expected an int >= 1, got {batch!r}")
+def _check_batch(batch) -> int:
+    return _checks.as_int("batch", batch, minimum=1)
+
+
+def _check_spec(spec) -> None:
+    if not isinstance(spec, ObstacleSpec):
+        raise TypeError(f"spec: expected jaxdmp.ObstacleSpec, got {type(spec).__name__}")
 
 
 def point_scenarios(batch: int, seed: int = 0, split: str = "train", family: str = "static",
@@ -436,10 +476,13 @@ def point_scenarios(batch: int, seed: int = 0, split: str = "train", family: str
 
     Returns (Scenario, ScenarioInfo); start/goal (B, 3) m, obstacles (B, spec.capacity).
     """
-    _check_batch(batch)
+    batch = _check_batch(batch)
+    _check_spec(spec)
+    length = _range("length", length)
+    box = _checks.as_scalar("box", box, nonnegative=True)
+    dtype = _float_dtype_arg(dtype)
     key = split_key(seed, split, family)
-    return _sample_point_jit(key, int(batch), family, spec, tuple(map(float, length)),
-                             float(box), None if dtype is None else jnp.dtype(dtype))
+    return _sample_point_jit(key, batch, family, spec, length, box, dtype)
 
 
 def arm_scenarios(arm, batch: int, seed: int = 0, split: str = "train", family: str = "static",
@@ -449,10 +492,23 @@ def arm_scenarios(arm, batch: int, seed: int = 0, split: str = "train", family: 
                   reach=(0.3, 0.45), dtype=None):
     """`batch` arm scenes (one arm, or a dual-arm cell with n_arms=2) of the given split and
     family; see `sample_arm` for the arguments. Returns (Scenario, ScenarioInfo)."""
-    _check_batch(batch)
+    batch = _check_batch(batch)
+    _check_spec(spec)
+    if not all(hasattr(arm, k) for k in ("kinematics", "dof", "q_lower", "q_upper")):
+        raise TypeError(f"arm: expected a jaxdmp.Arm, got {type(arm).__name__}")
+    n_arms = _checks.as_int("n_arms", n_arms, minimum=1, maximum=2)
+    q_nominal = _checks.as_array("q_nominal", q_nominal)
+    _checks.check_shape("q_nominal", q_nominal, (arm.dof,))
+    _checks.check_finite("q_nominal", q_nominal)
+    q_nominal = tuple(float(v) for v in np.asarray(q_nominal))
+    q_spread = _checks.as_scalar("q_spread", q_spread, nonnegative=True)
+    goal_spread = _checks.as_scalar("goal_spread", goal_spread, nonnegative=True)
+    sweep = _range("sweep", sweep)
+    link_obstacles = _probability("link_obstacles", link_obstacles)
+    separation = _checks.as_scalar("separation", separation, nonnegative=True)
+    reach = _range("reach", reach)
+    dtype = _float_dtype_arg(dtype)
     key = split_key(seed, split, family)
-    return _sample_arm_jit(key, arm, int(batch), family, spec, int(n_arms), moving,
-                           tuple(map(float, q_nominal)), float(q_spread), float(goal_spread),
-                           tuple(map(float, sweep)), float(link_obstacles), float(separation),
-                           tuple(map(float, reach)),
-                           None if dtype is None else jnp.dtype(dtype))
+    return _sample_arm_jit(key, arm, batch, family, spec, n_arms, moving, q_nominal,
+                           q_spread, goal_spread, sweep, link_obstacles, separation, reach,
+                           dtype)

@@ -45,7 +45,7 @@ from jaxdmp.control import ControlConfig, Gains
 from jaxdmp.dmp import DMP
 from jaxdmp.geometry import Capsule
 from jaxdmp.monitor import Obstacles, _check_obstacles
-from jaxdmp.rollout import Scenario, Trajectory, _check_call, rollout
+from jaxdmp.rollout import Scenario, Trajectory, _check_call, _check_scenario, rollout
 
 __all__ = [
     "SCENARIO_AXIS",
@@ -212,9 +212,7 @@ def scenario_batch_size(scenario: Scenario, arm: bool | None = None) -> int:
 
 def _batch_or_infer(tree, batch_size):
     if batch_size is not None:
-        if not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
-            raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
-        return int(batch_size)
+        return _checks.as_int("batch_size", batch_size, minimum=1)
     sc = _find_scenario(tree)
     if sc is None:
         raise ValueError("batch_size: required when the tree holds no jaxdmp.Scenario")
@@ -270,6 +268,7 @@ def shard_scenarios(tree, mesh: Mesh | None = None, batch_size: int | None = Non
     Returns:
         the same tree with every array a `jax.Array` on `mesh`.
     """
+    axis = _checks.as_int("axis", axis, minimum=0, maximum=1)
     mesh = _mesh_or_default(mesh)
     batch = _batch_or_infer(tree, batch_size)
     _check_divisible(batch, mesh)
@@ -370,12 +369,16 @@ def sharded_rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: 
         Trajectory, time-major (steps, B, ...), each array split along axis 1 over the mesh.
         With several processes its arrays are global; `gather` them to read them.
     """
-    _check_call(dmp, gains, scenario, steps, dt)
+    steps, dt = _check_call(dmp, gains, scenario, steps, dt)
+    if not _checks.is_concrete(dt):
+        raise TypeError("dt: sharded_rollout compiles dt into the program: pass a concrete "
+                        "number, not a traced value")
+    _check_scenario(scenario, arm)  # values only where this process can read them
+    if not isinstance(config, ControlConfig):
+        raise TypeError(f"config: expected jaxdmp.ControlConfig, got {type(config).__name__}")
     mesh = _mesh_or_default(mesh)
     batch = scenario_batch_size(scenario, arm=arm is not None)
     _check_divisible(batch, mesh)
-    if arm is not None:
-        _check_local_values("scenario.start", scenario.start)
     if goal_traj is not None:
         _check_local_values("goal_traj", _checks.as_array("goal_traj", goal_traj))
     if obstacle_traj is not None:
@@ -416,11 +419,13 @@ def initialize_distributed(coordinator_address: str, num_processes: int, process
     On a cluster with a scheduler (Slurm, Open MPI, Kubernetes with TPUs), plain
     `jax.distributed.initialize()` finds these values itself.
     """
-    if not isinstance(num_processes, (int, np.integer)) or num_processes < 1:
-        raise ValueError(f"num_processes: expected an int >= 1, got {num_processes!r}")
-    if not isinstance(process_id, (int, np.integer)) or not 0 <= process_id < num_processes:
-        raise ValueError(f"process_id: expected an int in [0, {num_processes}), "
-                         f"got {process_id!r}")
+    if not isinstance(coordinator_address, str):
+        raise TypeError(f"coordinator_address: expected 'host:port', got "
+                        f"{type(coordinator_address).__name__}")
+    num_processes = _checks.as_int("num_processes", num_processes, minimum=1)
+    process_id = _checks.as_int("process_id", process_id, minimum=0, maximum=num_processes - 1)
+    initialization_timeout = _checks.as_int("initialization_timeout", initialization_timeout,
+                                            minimum=1)
     if jax.distributed.is_initialized():
         raise RuntimeError("jax.distributed is already initialized in this process")
     if cpu_collectives is not None:

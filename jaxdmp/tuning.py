@@ -35,10 +35,19 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxdmp import _checks
 from jaxdmp.control import ControlConfig, Gains
-from jaxdmp.dmp import DMP
+from jaxdmp.dmp import DMP, _as_dmp, check_stable
 from jaxdmp.geometry import NO_CONTACT, Capsule, _separation
-from jaxdmp.rollout import Scenario, Trajectory, _rollout
+from jaxdmp.rollout import (
+    Scenario,
+    Trajectory,
+    _check_call,
+    _check_gains,
+    _check_scenario,
+    _rollout,
+    _without_empty_world,
+)
 from jaxdmp.scenarios import split_key
 
 __all__ = [
@@ -54,6 +63,7 @@ __all__ = [
 ]
 
 TUNABLE = ("gamma", "beta", "distance_decay", "repulsion", "margin", "K", "D")
+MIN_STEPS = 4  # the jerk term is a third difference of the positions
 PATH_FLOOR = 0.1  # m: the smallest straight distance the excess path length is relative to
 DECAY_START = 0.1  # 1/m: where a zero distance_decay starts its log (exp(-0.1 d) > 0.9, d < 1 m)
 
@@ -165,11 +175,42 @@ def _loss_terms(tr: Trajectory, sc: Scenario, dt, w: LossWeights) -> Losses:
 def loss_terms(trajectory: Trajectory, scenario: Scenario, dt: float,
                weights: LossWeights = LossWeights()) -> Losses:
     """Per-scenario loss terms of a rollout of `scenario` with step `dt` (s); see module."""
-    if not isinstance(trajectory, Trajectory) or not isinstance(scenario, Scenario):
-        raise TypeError("loss_terms: expected a jaxdmp.Trajectory and its jaxdmp.Scenario")
-    if trajectory.x.shape[0] < 4:
-        raise ValueError("loss_terms: need at least 4 steps (jerk is a third difference)")
-    return _loss_terms_jit(trajectory, scenario, dt, weights)
+    if not isinstance(trajectory, Trajectory):
+        raise TypeError(f"trajectory: expected a jaxdmp.Trajectory, got "
+                        f"{type(trajectory).__name__}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a jaxdmp.Scenario, got {type(scenario).__name__}")
+    if np.ndim(trajectory.x) < 2 or np.shape(trajectory.x)[0] < MIN_STEPS:
+        raise ValueError(f"trajectory: the loss needs at least {MIN_STEPS} steps (jerk is a "
+                         f"third difference), got shape {np.shape(trajectory.x)}")
+    dt = _checks.as_scalar("dt", dt, positive=True)
+    _check_weights(weights)
+    return _loss_terms_jit(trajectory, _without_empty_world(scenario), dt, weights)
+
+
+def _check_weights(weights) -> None:
+    if not isinstance(weights, LossWeights):
+        raise TypeError(f"weights: expected jaxdmp.LossWeights, got {type(weights).__name__}")
+    for f in dataclasses.fields(LossWeights):
+        if f.name == "ee_only":
+            continue
+        v = _checks.as_scalar(f"weights.{f.name}", getattr(weights, f.name), nonnegative=True)
+        if f.name in ("margin", "temperature", "goal_tolerance", "jerk_scale",
+                      "effort_scale") and not (isinstance(v, float) and v > 0):
+            _checks.as_scalar(f"weights.{f.name}", v, positive=True)
+
+
+def _check_steps_dt(dmp, gains, sc, steps, dt, arm, config, weights):
+    """The checks `evaluate` and `tune` share: the rollout's, and steps >= MIN_STEPS."""
+    if _checks.as_int("steps", steps) < MIN_STEPS:
+        raise ValueError(f"steps: the loss needs at least {MIN_STEPS} steps (jerk is a third "
+                         f"difference), got {steps}")
+    steps, dt = _check_call(dmp, gains, sc, steps, dt)
+    if not isinstance(config, ControlConfig):
+        raise TypeError(f"config: expected jaxdmp.ControlConfig, got {type(config).__name__}")
+    _check_weights(weights)
+    _check_scenario(sc, arm)
+    return steps, dt
 
 
 _loss_terms_jit = jax.jit(_loss_terms)
@@ -242,6 +283,22 @@ class TuneResult(NamedTuple):
     compiles: int
 
 
+def _check_sampled(dmp, gains, steps, dt, config, weights):
+    """`tune`'s checks for a sampler (no scenario to look at before tracing)."""
+    if _checks.as_int("steps", steps) < MIN_STEPS:
+        raise ValueError(f"steps: the loss needs at least {MIN_STEPS} steps (jerk is a third "
+                         f"difference), got {steps}")
+    steps = int(steps)
+    dt = _checks.as_scalar("dt", dt, positive=True)
+    _as_dmp(dmp, None)
+    _check_gains(gains)
+    check_stable(dmp, dt)
+    if not isinstance(config, ControlConfig):
+        raise TypeError(f"config: expected jaxdmp.ControlConfig, got {type(config).__name__}")
+    _check_weights(weights)
+    return steps, dt
+
+
 def _draw(scenarios, key, batch_size):
     """A mini-batch (Scenario, family) inside the jitted step, fixed shape."""
     if callable(scenarios):
@@ -290,24 +347,40 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
     """
     from jaxdmp.control import gains as make_gains
 
+    if isinstance(params, str) or not isinstance(params, Sequence):
+        raise TypeError(f"params: expected a sequence of names from {TUNABLE}, got "
+                        f"{type(params).__name__}")
     unknown = [n for n in params if n not in TUNABLE]
     if unknown or not params:
         raise ValueError(f"params: expected a non-empty subset of {TUNABLE}, got {params}")
-    if not isinstance(iterations, (int, np.integer)) or iterations < 1:
-        raise ValueError(f"iterations: expected an int >= 1, got {iterations!r}")
+    iterations = _checks.as_int("iterations", iterations, minimum=1)
+    n_families = _checks.as_int("n_families", n_families, minimum=1)
+    seed = _checks.as_int("seed", seed)
+    if batch_size is not None:
+        batch_size = _checks.as_int("batch_size", batch_size, minimum=1)
+    if optimizer is not None and not isinstance(optimizer, optax.GradientTransformation):
+        raise TypeError(f"optimizer: expected an optax.GradientTransformation, got "
+                        f"{type(optimizer).__name__}")
+    if not isinstance(dmp, DMP):
+        raise TypeError(f"dmp: expected a jaxdmp.DMP, got {type(dmp).__name__}")
+    gains = make_gains(dtype=dmp.dtype) if gains is None else gains
     if not callable(scenarios):
+        if not (isinstance(scenarios, tuple) and len(scenarios) == 2):
+            raise TypeError("scenarios: expected (Scenario, ScenarioInfo) or a sampler "
+                            f"key -> (Scenario, ScenarioInfo), got {type(scenarios).__name__}")
         sc0, info0 = scenarios
-        if not isinstance(sc0, Scenario):
-            raise TypeError("scenarios: expected (Scenario, ScenarioInfo) or a sampler")
+        steps, dt = _check_steps_dt(dmp, gains, sc0, steps, dt, arm, config, weights)
+        sc0 = _without_empty_world(sc0)
         fam = np.asarray(info0.family) if n_families > 1 else np.zeros(
             sc0.goal.shape[0], np.int32)
-        if fam.size and fam.max() >= n_families:
-            raise ValueError(f"scenarios: family index {fam.max()} >= n_families {n_families}")
+        if fam.size and (fam.max() >= n_families or fam.min() < 0):
+            raise ValueError(f"scenarios: family indices must lie in [0, {n_families}), got "
+                             f"[{fam.min()}, {fam.max()}]")
         pool = (sc0, jnp.asarray(fam, jnp.int32))
     else:
+        steps, dt = _check_sampled(dmp, gains, steps, dt, config, weights)
         pool = None
     dtype = dmp.dtype
-    gains = make_gains(dtype=dtype) if gains is None else gains
     gains = jax.tree.map(lambda v: jnp.asarray(v, dtype), gains)
     theta = _start_params(gains, dmp, tuple(params), n_families)
     opt = optax.apply_if_finite(optimizer or optax.adam(3e-2), max_consecutive_errors=20)
@@ -405,17 +478,30 @@ def evaluate(gains: Gains, dmp: DMP, scenarios, steps: int, dt: float, *, arm=No
     """
     sc = scenarios[0] if isinstance(scenarios, tuple) else scenarios
     if not isinstance(sc, Scenario):
-        raise TypeError("scenarios: expected a jaxdmp.Scenario or (Scenario, ScenarioInfo)")
-    if not isinstance(gains, Gains) or not isinstance(dmp, DMP):
-        raise TypeError("evaluate: expected jaxdmp.Gains and jaxdmp.DMP")
+        raise TypeError(f"scenarios: expected a jaxdmp.Scenario or (Scenario, ScenarioInfo), "
+                        f"got {type(sc).__name__}")
+    if not isinstance(gains, Gains):
+        raise TypeError(f"gains: expected jaxdmp.Gains, got {type(gains).__name__}")
+    if not isinstance(dmp, DMP):
+        raise TypeError(f"dmp: expected a jaxdmp.DMP, got {type(dmp).__name__}")
     if family is not None:
+        family = _checks.as_array("family", family)
+        if family.dtype.kind not in "iu" or np.ndim(family) != 1:
+            raise TypeError(f"family: expected a (B,) int array, got {family.dtype} of shape "
+                            f"{tuple(np.shape(family))}")
+        n_sets = max([int(np.shape(v)[0]) for v in jax.tree.leaves(gains) if np.ndim(v)] or [1])
+        fam = _checks.host_values(family)
+        if fam is not None and fam.size and (fam.min() < 0 or fam.max() >= n_sets):
+            raise ValueError(f"family: indices must lie in [0, {n_sets}) (the gains' sets), "
+                             f"got [{fam.min()}, {fam.max()}]")
         family = jnp.asarray(family, jnp.int32)
         gains = family_gains(gains, family)
         shape = family.shape + (1,) * (1 + (arm is not None))
         dmp = dataclasses.replace(dmp, **{  # per-family K, D: (F, 1), as `tune` returns them
             n: jnp.take(getattr(dmp, n)[:, 0], family).reshape(shape) for n in ("K", "D")
             if jnp.ndim(getattr(dmp, n)) == 2 and jnp.shape(getattr(dmp, n))[1] == 1})
-    terms = _evaluate_jit(arm, dmp, gains, sc, steps, dt, config, weights)
+    steps, dt = _check_steps_dt(dmp, gains, sc, steps, dt, arm, config, weights)
+    terms = _evaluate_jit(arm, dmp, gains, _without_empty_world(sc), steps, dt, config, weights)
     means = {k: float(jnp.mean(v)) for k, v in terms._asdict().items()
              if k not in ("total", "min_clearance")}
     return Evaluation(float(jnp.mean(terms.total)),

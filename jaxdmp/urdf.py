@@ -35,7 +35,8 @@ def _read_xml(path_or_xml) -> bytes:
     if path_or_xml.lstrip().startswith("<"):
         return path_or_xml.encode()
     if not os.path.isfile(path_or_xml):
-        raise ValueError(f"URDF file not found: {path_or_xml!r} (pass a path or an XML string)")
+        raise FileNotFoundError(f"path_or_xml: URDF file not found: {path_or_xml!r} (pass a "
+                                "path or an XML string)")
     with open(path_or_xml, "rb") as fh:
         return fh.read()
 
@@ -90,10 +91,17 @@ def load_urdf(path_or_xml, tip_link: str | None = None, root_link: str | None = 
         and joints without limits are unlimited (`limited` False, +-inf bounds).
 
     Raises:
-        ValueError: malformed XML, unknown link names, a tip that is not below the root, a
-            closed loop or a link with two parents, several root links, a branching tree
-            without `tip_link`, or unsupported joints (floating, planar, mimic) on the chain.
+        FileNotFoundError: a path that is not a file.
+        TypeError: a link name that is not a str.
+        ValueError: malformed XML, a non-finite joint origin or axis, unknown link names, a
+            tip that is not below the root, a closed loop or a link with two parents,
+            several root links, a branching tree without `tip_link`, or unsupported joints
+            (floating, planar, mimic) on the chain.
     """
+    for name, value in (("tip_link", tip_link), ("root_link", root_link)):
+        if value is not None and not isinstance(value, str):
+            raise TypeError(f"{name}: expected a link name (str) or None, got "
+                            f"{type(value).__name__}")
     robot = _parse(_read_xml(path_or_xml))
     links = [link.name for link in robot.links]
     if len(set(links)) != len(links):
@@ -169,6 +177,9 @@ def load_urdf(path_or_xml, tip_link: str | None = None, root_link: str | None = 
         if j.mimic is not None and j.type != "fixed":
             raise ValueError(f"joint {j.name!r} is a mimic joint, which is not supported")
         origin = np.eye(4) if j.origin is None else np.asarray(j.origin, np.float64)
+        if origin.shape != (4, 4) or not np.all(np.isfinite(origin)):
+            raise ValueError(f"joint {j.name!r}: origin must be finite (xyz and rpy), got "
+                             f"{origin.tolist()}")
         axis = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), np.float64)
         if axis.shape != (3,) or not np.all(np.isfinite(axis)):
             raise ValueError(f"joint {j.name!r}: axis must be three finite numbers")

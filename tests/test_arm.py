@@ -22,6 +22,8 @@ TABLE = (
     ((0, -0.1091, 0.0027), (0, -0.0002, -0.0223), 0.0388),
     ((0, -0.0010, -0.0201), (0, -0.0010, -0.0644), 0.0385),
 )
+# The same table's bracelet with the camera (vision) module: the default arm's last row.
+TABLE_CAMERA = (*TABLE[:-1], ((0, -0.0246, -0.0253), (0, -0.0246, -0.0644), 0.0621))
 
 
 @pytest.fixture(scope="module")
@@ -58,15 +60,17 @@ def test_gen3_arm_metadata(gen3):
     assert float(cam.local_capsules.radius[-1]) == pytest.approx(0.0621)
 
 
-def test_capsules_match_table_and_fk(gen3):
+@pytest.mark.parametrize("camera", [None, True, False])
+def test_capsules_match_table_and_fk(gen3, camera):
     q = random_q(4, seed=1)
     base = np.eye(4)
     base[:3, 3] = [0.5, -0.2, 0.1]
-    arm = jaxdmp.kinova_gen3_arm(base=base)
+    arm = (jaxdmp.kinova_gen3_arm(base=base) if camera is None
+           else jaxdmp.kinova_gen3_arm(base=base, camera=camera))
     caps = jaxdmp.capsules(arm, q)
     assert caps.batch_shape == (4, 8)
     poses = np.asarray(jaxdmp.forward_kinematics(jaxdmp.kinova_gen3(), q, base))
-    for i, (p1, p2, r) in enumerate(TABLE):
+    for i, (p1, p2, r) in enumerate(TABLE if camera is False else TABLE_CAMERA):
         for end, p in ((caps.a, p1), (caps.b, p2)):
             expected = poses[:, i, :3, :3] @ np.asarray(p, float) + poses[:, i, :3, 3]
             np.testing.assert_allclose(end[:, i], expected, atol=1e-12)

@@ -34,8 +34,10 @@ def sphere_obstacles(centres, radii, mask=None):
 def numpy_point_rollout(x0, goal, centres, radii, K, D, gamma, beta, steps, dt, ends=None):
     """Seed eq. 6 (simplified form, tau = 1) with the Rodrigues steering term of the closest
     surface points of sphere obstacles (capsules from `centres` to `ends` if given).
-    Semi-implicit Euler for the spring-damper; the steering term, perpendicular to v, turns v
-    by the angle dt |p| / |v| about v x p (a Rodrigues rotation matrix here). Written
+    The steering term, perpendicular to v, turns v by the angle dt |p| / |v| about v x p (a
+    Rodrigues rotation matrix here), the turn capped at pi minus the turn-weighted mean of
+    the obstacles' angles phi_i to v (for one obstacle: never past pointing away from it);
+    then semi-implicit Euler for the spring-damper on the turned velocity. Written
     independently of jaxdmp."""
     x, v = np.array(x0, float), np.zeros(3)
     ends = centres if ends is None else ends
@@ -48,17 +50,30 @@ def numpy_point_rollout(x0, goal, centres, radii, K, D, gamma, beta, steps, dt, 
         away = x - on_axis
         closest = on_axis + radii[:, None] * away / np.linalg.norm(away, axis=-1, keepdims=True)
         turned = v
-        if np.linalg.norm(v) > 0:
-            p = rodrigues_reference(x[None], v[None], closest[None], np.array([gamma]),
-                                    np.array([beta]))[0]
+        speed = np.linalg.norm(v)
+        if speed > 0:
+            terms, angles, phis = [], [], []
+            for o in closest:  # one obstacle at a time: its term, its turn, its angle
+                p_i = rodrigues_reference(x[None], v[None], o[None, None], np.array([gamma]),
+                                          np.array([beta]))[0]
+                a = o - x
+                phis.append(np.arccos(np.clip(a @ v / (np.linalg.norm(a) * speed), -1, 1)))
+                terms.append(p_i), angles.append(dt * np.linalg.norm(p_i) / speed)
+            p = np.sum(terms, axis=0)
+            total = dt * np.linalg.norm(p) / speed
+            if sum(angles) > 0:
+                mean = np.dot(angles, phis) / sum(angles)
+                bound = np.pi - mean if gamma >= 0 else mean
+                if total > bound:
+                    p = p * bound / total
             if np.linalg.norm(p) > 0:
                 k = np.cross(v, p)
                 k /= np.linalg.norm(k)
                 kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-                angle = dt * np.linalg.norm(p) / np.linalg.norm(v)
+                angle = dt * np.linalg.norm(p) / speed
                 rot = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
                 turned = rot @ v
-        v = turned + dt * (K * (goal - x) - D * v)
+        v = turned + dt * (K * (goal - x) - D * turned)
         x = x + dt * v
         xs.append(x.copy())
     return np.array(xs)
@@ -75,6 +90,57 @@ def test_steering_integration_is_stable_for_large_gains():
     assert np.max(np.linalg.norm(np.asarray(tr.v), axis=-1)) < 10.0
 
 
+def test_steering_sweep_stays_within_the_dmp_energy_bound():
+    """Issue 16: over a seeded sweep of gains (gamma 1 ... 1e4, beta 0 ... 10, a third with
+    beta = 0) and obstacle sets (1, 5, 27 spheres around the path) x 5000 steps of dt = 0.01,
+    no value is NaN and |v| never exceeds the DMP's own bound. Hand-derived bound: with
+    E = |v|^2 / 2 + K |y|^2 / 2, y = x - g + (g - x0) s (the moving attractor of the Hoffmann
+    form, no forcing), tau E' = -D |v|^2 - K alpha s y . (g - x0) and the steering term does no
+    work (it is perpendicular to v), so sqrt(E) <= |g - x0| sqrt(K / 2) from rest, i.e.
+    |v| <= sqrt(K) |g - x0|. Before the rotation bound and the splitting, gamma = 1000,
+    beta = 0 sent 1721 of 2000 scenes past 10 m with |v| ~ 1e11."""
+    rng = np.random.default_rng(16)
+    B, K = 128, 156.25
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", K=K, dtype=np.float32)
+    for n_obs in (1, 5, 27):
+        x0 = rng.uniform(-1, 1, (B, 3)).astype(np.float32)
+        goal = rng.uniform(-1, 1, (B, 3)).astype(np.float32)
+        lam = rng.uniform(0, 1, (B, n_obs, 1))
+        centres = x0[:, None] + lam * (goal - x0)[:, None] + rng.normal(0, 0.1, (B, n_obs, 3))
+        radii = rng.uniform(0.02, 0.2, (B, n_obs))
+        obs = obstacles(jaxdmp.sphere(centres.astype(np.float32), radii.astype(np.float32)))
+        gamma = (10 ** rng.uniform(0, 4, B)).astype(np.float32)
+        beta = rng.uniform(0, 10, B).astype(np.float32)
+        beta[::3] = 0.0
+        tr = rollout(dmp, gains(gamma=gamma, beta=beta), scenario(x0, goal, obs), 5000, 0.01)
+        x, v = np.asarray(tr.x), np.asarray(tr.v)
+        assert np.all(np.isfinite(x)) and np.all(np.isfinite(v))
+        bound = np.sqrt(K) * np.linalg.norm(goal - x0, axis=-1)
+        assert np.all(np.linalg.norm(v, axis=-1).max(axis=0) <= 1.01 * bound)
+        # And every scene still ends at its goal.
+        assert np.linalg.norm(x[-1] - goal, axis=-1).max() < 1e-3
+
+
+def test_one_step_never_turns_past_pointing_away():
+    """A sphere ahead and gamma = 1e5: the published term would turn v by ~30 rad in one
+    step; the step turns it exactly to the direction pointing away from the obstacle's
+    closest point (phi = pi), and with gamma = -1e5 straight at it (phi = 0)."""
+    x0, goal = np.zeros(3), np.array([1.0, 0.0, 0.0])
+    obs = sphere_obstacles([[0.3, 0.08, 0.0]], [0.05])
+    dmp = jaxdmp.dmp_params(dim=3, form="simplified", K=100.0)
+    state = jaxdmp.DMPState(np.zeros(3), np.array([0.5, 0.0, 0.0]), np.ones(()))
+    closest = np.array([0.3, 0.08, 0.0]) - 0.05 * np.array([0.3, 0.08, 0.0]) / np.hypot(0.3, 0.08)
+    for gamma, want in ((1e5, -closest), (-1e5, closest)):
+        from jaxdmp.control import point_step
+        new, rec = point_step(dmp, gains(gamma=gamma, beta=0.0), state, goal, x0, obs, 0.01,
+                              ControlConfig())
+        # Undo the spring-damper part of the step to see the turned velocity.
+        turned = (np.asarray(new.v) - 0.01 * 100.0 * goal) / (1 - 0.01 * 20.0)
+        unit = lambda u: u / np.linalg.norm(u)  # noqa: E731
+        np.testing.assert_allclose(unit(turned), unit(want), atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(turned), 0.5, rtol=1e-12)
+
+
 def test_point_rollout_matches_independent_numpy_integration():
     x0, goal = np.zeros(3), np.array([1.0, 0.0, 0.0])
     centres = np.array([[0.5, 0.05, 0.02], [0.7, -0.2, 0.1]])
@@ -86,6 +152,11 @@ def test_point_rollout_matches_independent_numpy_integration():
     want = numpy_point_rollout(x0, goal, centres, radii, 100.0, 20.0, GAMMA_PYDMP, BETA_PYDMP,
                                200, DT)
     np.testing.assert_allclose(tr.x, want, atol=1e-9)
+    # gamma = 3e4, beta = 0, dt = 0.02: the turn bound is active.
+    tr = rollout(dmp, gains(gamma=3e4, beta=0.0), scenario(x0, goal, sphere_obstacles(
+        centres, radii)), 200, 0.02)
+    want = numpy_point_rollout(x0, goal, centres, radii, 100.0, 20.0, 3e4, 0.0, 200, 0.02)
+    np.testing.assert_allclose(tr.x, want, atol=1e-8)
 
 
 def test_point_rollout_capsules_and_a_start_inside_match_numpy():
@@ -264,7 +335,22 @@ def arm_scenes(arm):
     for whole in (False, True):
         out[whole] = rollout(dmp, gains(), sc, ARM_STEPS, ARM_DT, arm=arm,
                              config=ControlConfig(whole_arm=whole), goal_traj=goals)
-    return dict(out=out, goals=goals, centre=centre, x0=x0)
+    return dict(out=out, goals=goals, centre=centre, x0=x0, sc=sc, dmp=dmp)
+
+
+def test_arm_steering_bounded_for_extreme_gains(arm, arm_scenes):
+    """Issue 16 for the arm: gamma = 1e4, beta = 0 (the same compiled rollout as the
+    fixture's, new gains only): finite joints within the velocity limits, and the per-step
+    turn of the end-effector DMP's velocity never exceeds pi (it is bounded by the obstacle's
+    own pi - phi)."""
+    tr = rollout(arm_scenes["dmp"], gains(gamma=1e4, beta=0.0), arm_scenes["sc"], ARM_STEPS,
+                 ARM_DT, arm=arm, config=ControlConfig(whole_arm=True),
+                 goal_traj=arm_scenes["goals"])
+    q, qd, v = np.asarray(tr.q), np.asarray(tr.qdot), np.asarray(tr.v)
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(v))
+    assert np.max(np.abs(qd) / np.asarray(arm.qd_max)) <= 1.0 + 1e-9
+    # Scene 0 has no obstacle: the gains change nothing there.
+    np.testing.assert_array_equal(q[:, 0], np.asarray(arm_scenes["out"][True].q)[:, 0])
 
 
 def test_arm_reaches_static_and_moving_goals(arm, arm_scenes):

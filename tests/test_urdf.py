@@ -196,7 +196,7 @@ def test_malformed_and_inconsistent_files():
         jaxdmp.load_urdf('<robot name="x"><link name="a"></robot>')
     with pytest.raises(ValueError, match="expected <robot>"):
         jaxdmp.load_urdf('<sdf version="1.6"/>')
-    with pytest.raises(ValueError, match="not found"):
+    with pytest.raises(FileNotFoundError, match="path_or_xml.*not found"):
         jaxdmp.load_urdf("/no/such/file.urdf")
     with pytest.raises(TypeError):
         jaxdmp.load_urdf(42)

@@ -12,6 +12,7 @@ from importlib import resources
 
 import jax
 
+from jaxdmp import _checks
 from jaxdmp.kinematics import Chain
 from jaxdmp.urdf import load_urdf
 
@@ -44,8 +45,9 @@ def kinova_gen3(dof: int = 7) -> Chain:
     Joint limits are the noetic ones (joints 2/4/6 of the 7-DOF arm +-2.24/+-2.57/+-2.09 rad;
     the others continuous). Cached: repeated calls return the same object.
     """
+    dof = _checks.as_int("dof", dof)
     if dof not in GEN3_URDFS:
-        raise ValueError(f"dof must be one of {sorted(GEN3_URDFS)}, got {dof!r}")
+        raise ValueError(f"dof: must be one of {sorted(GEN3_URDFS)}, got {dof!r}")
     return _gen3(dof, bool(jax.config.jax_enable_x64))
 
 
@@ -61,6 +63,10 @@ _GEN3_7DOF = (
     ("spherical_wrist_2_link", (0.0, -0.1091, 0.0027), (0.0, -0.0002, -0.0223), 0.0388),
     ("bracelet_link", (0.0, -0.0010, -0.0201), (0.0, -0.0010, -0.0644), 0.0385),
 )
+# The bracelet with Kinova's vision module (bracelet_with_vision_link): the default of
+# `kinova_gen3_arm` (camera=True). It encloses both bracelet meshes; the table's own bracelet
+# row encloses only the plain one (the vision module sticks out of it by up to 42.7 mm).
+# tests/test_gen3_meshes.py checks every mesh vertex against these capsules.
 GEN3_BRACELET_CAMERA = ((0.0, -0.0246, -0.0253), (0.0, -0.0246, -0.0644), 0.0621)
 
 # The 6-DOF arm has no published capsule table. Base, shoulder and bracelet are the same parts

@@ -1,0 +1,443 @@
+"""Real-time control: one closed-loop step at a time, driven by the measured joint state.
+
+`controller_step` is the pure, jitted one-step form of the rollout's controller
+(`control.arm_step`): the arm may lag the command, so every step starts from the measured
+joints q (the DMP's x is FK(q)) and, when given, the measured rates qd (its v is
+tau J(q) qd); without qd the controller carries its own v, so feeding the command's
+`q_target` back as q reproduces `rollout` step for step. The obstacles, the goal and dt are
+traced arguments: a new scene, goal or step never recompiles.
+
+`Controller` is the thin stateful front beside `Monitor` (it holds one and shares its
+fixed-capacity obstacle buffer): `reset`, `set_goal`, `add_sphere` / `move` / `remove`,
+`step(q, qd, dt) -> Command` in host NumPy arrays, one compiled call a step.
+Shapes: a batch of scenes (...), A arms per scene (they share the scene's obstacles and,
+with `ControlConfig.other_arms`, avoid each other), dof joints, L links. Units: m, rad, s.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdmp import _checks
+from jaxdmp.arm import Arm, ArmKinematics, _controller_fk, _controller_kinematics
+from jaxdmp.control import ArmState, ControlConfig, Gains, _times, arm_step
+from jaxdmp.dmp import DMP
+from jaxdmp.geometry import Capsule
+from jaxdmp.monitor import (
+    Distances,
+    Monitor,
+    MonitorConfig,
+    Obstacles,
+    _check_arm_inputs,
+    _check_obstacles,
+    _distances,
+)
+
+__all__ = ["Command", "Controller", "ControllerState", "controller_state", "controller_step"]
+
+
+class ControllerState(NamedTuple):
+    """What the controller carries from one step to the next (a pytree).
+
+    Attributes:
+        s: (..., A) DMP phase (1 at reset).
+        x0: (..., A, 3) DMP start: the end effector at reset, m.
+        v: (..., A, 3) the DMP's scaled velocity tau dx/dt after the last step, m; the next
+            step uses it when no measured qd is given.
+        goal: (..., A, 3) the goal the DMP followed in the last step (after the goal filter,
+            `ControlConfig.goal_filter`, which starts from it), m.
+        t: (..., A) seconds since the goal was set (reset or `set_goal`): the goal moves as
+            goal + t * goal_velocity.
+    """
+
+    s: jax.Array
+    x0: jax.Array
+    v: jax.Array
+    goal: jax.Array
+    t: jax.Array
+
+
+class Command(NamedTuple):
+    """One step's command and measurements; shapes (..., A, ...) (the front drops A for
+    one arm).
+
+    Attributes:
+        qdot: (..., A, dof) joint velocity command, rad/s (m/s prismatic): within the joint
+            velocity limits, and such that q + qdot dt stays within the position limits.
+        q_target: (..., A, dof) the integrated joint target q + qdot dt for position servos,
+            rad.
+        x: (..., A, 3) the end effector the command leads to, x + dt v / tau, m.
+        v: (..., A, 3) the DMP's scaled velocity after the step, tau J(q) qdot, m.
+        field: (..., A, 3) the steering term applied in the step.
+        clearance: (..., A) smallest signed distance of every link and the end effector to
+            the obstacles (and to the other arms' links) at q, m.
+        distances: `monitor.Distances` at q: per link its nearest obstacle's distance and
+            witness points, the self-collision pairs, the monitor's clearance; None when the
+            monitor is off (`monitor_config=None`).
+    """
+
+    qdot: jax.Array
+    q_target: jax.Array
+    x: jax.Array
+    v: jax.Array
+    field: jax.Array
+    clearance: jax.Array
+    distances: Distances | None
+
+
+# --------------------------------------------------------------------------- pure step
+
+
+def _state(arm, dmp: DMP, q0, goal, base) -> ControllerState:
+    dtype = q0.dtype
+    x0 = jnp.stack(_controller_kinematics(arm, q0, base).x, axis=-1)
+    lead = jnp.broadcast_shapes(x0.shape[:-1], goal.shape[:-1], jnp.shape(dmp.tau),
+                                jnp.shape(dmp.alpha))
+    vec = lambda u: jnp.broadcast_to(jnp.asarray(u, dtype), (*lead, 3))  # noqa: E731
+    return ControllerState(jnp.ones(lead, dtype), vec(x0), vec(0.0), vec(goal),
+                           jnp.zeros(lead, dtype))
+
+
+def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_velocity,
+          obs: Obstacles, dt, config: ControlConfig, base, mconfig, measured=None,
+          unroll=False):
+    """The step. `measured` (front only): a traced bool, qd is used where True (one compiled
+    function for calls with and without qd). `unroll` (static): the FK's loop over frames
+    unrolled (`kinematics._fk`): one robot's step is launch-bound, and the loop ran ~30
+    kernels a frame (-15% a step, about twice the compile time)."""
+    dtype = q.dtype
+    comps = _controller_fk(arm, q, base, unroll) if isinstance(arm, Arm) else None
+    kin = _controller_kinematics(arm, q, base, comps)  # arm_step's own: XLA computes it once
+    v = state.v
+    if qd is not None:
+        jqd = jnp.stack(_times(kin.ee_columns, [qd[..., j] for j in range(arm.dof)]), -1)
+        tau = jnp.broadcast_to(jnp.asarray(dmp.tau, dtype), state.s.shape)[..., None]
+        v_meas = tau * jqd
+        v = v_meas if measured is None else jnp.where(measured, v_meas, v)
+    goal = jnp.asarray(goal, dtype)
+    if goal_velocity is not None:
+        goal = goal + state.t[..., None] * jnp.asarray(goal_velocity, dtype)
+    if config.goal_filter > 0:  # exact step of g_f' = alpha_g (g - g_f), as the rollout's
+        keep = jnp.exp(-config.goal_filter * dt)
+        goal = keep * state.goal + (1.0 - keep) * goal
+    new, rec = arm_step(arm, dmp, g, ArmState(q, v, state.s), goal, state.x0, obs, base, dt,
+                        config, None if comps is None else (comps, None))
+    dist = None if mconfig is None else _distances(_Known(arm, kin.capsules), q, obs, base,
+                                                    mconfig)
+    shape = new.v.shape
+    out = ControllerState(new.s, jnp.broadcast_to(state.x0, shape), new.v,
+                          jnp.broadcast_to(goal, shape), state.t + dt)
+    return out, Command(rec.qdot, rec.q, rec.x, rec.v, rec.field, rec.clearance, dist)
+
+
+class _Known:
+    """The arm interface of `monitor._distances` at capsules computed already (the monitor's
+    maths on the step's own FK: one FK a step, not two)."""
+
+    def __init__(self, arm, capsules: Capsule):
+        self.self_pairs, self._capsules = arm.self_pairs, capsules
+
+    def kinematics(self, q, base=None) -> ArmKinematics:
+        return ArmKinematics(None, None, self._capsules, None, None)
+
+
+_state_jit = jax.jit(_state)
+_step_jit = jax.jit(_step, static_argnames=("config", "mconfig"))
+
+
+def _check_dt(dt):
+    if _checks.is_concrete(dt) and not (np.ndim(dt) == 0 and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: expected a positive finite number of seconds, got {dt!r}")
+
+
+def controller_state(arm, dmp: DMP, q0, goal, base=None) -> ControllerState:
+    """The state at the start of a motion: phase 1, x0 = FK(q0), v = 0, goal, t = 0.
+
+    q0: (..., A, dof) joints, rad; goal (..., A, 3), m; base None or (..., A, 4, 4)."""
+    q0, base = _check_arm_inputs(arm, q0, base)
+    dtype = _checks.float_dtype(q0)
+    q0 = _checks.as_float_array("q0", q0, dtype)
+    goal = _checks.check_finite("goal", _checks.as_float_array("goal", goal, dtype))
+    _checks.check_last_axis("goal", goal, 3)
+    return _state_jit(arm, dmp, q0, goal, base)
+
+
+def controller_step(arm, dmp: DMP, gains: Gains, state: ControllerState, q, qd, goal,
+                    goal_velocity, obstacles: Obstacles, dt,
+                    config: ControlConfig = ControlConfig(), base=None,
+                    monitor_config: MonitorConfig | None = MonitorConfig()):
+    """One real-time control step from the measured joints (pure, jitted; see the module).
+
+    Args:
+        arm: Arm-like model. dmp: the end-effector DMP (dim 3). gains: Gains.
+        state: ControllerState (`controller_state` at the start).
+        q: (..., A, dof) measured joint positions, rad (m prismatic): x = FK(q).
+        qd: (..., A, dof) measured joint rates, rad/s: the DMP's v = tau J(q) qd; or None:
+            the controller's own v (state.v).
+        goal: (..., A, 3) the goal when it was set, m; goal_velocity: (..., A, 3) its
+            velocity, m/s, or None (static goal): the DMP follows goal + state.t *
+            goal_velocity (through the goal filter, if configured).
+        obstacles: Obstacles (..., O). dt: step, s (traced: a new dt never recompiles).
+        config: ControlConfig (static). base: None or (..., A, 4, 4) base poses.
+        monitor_config: MonitorConfig of the command's `distances` (static), None for none.
+
+    Returns:
+        (ControllerState after the step, Command).
+    """
+    if not isinstance(state, ControllerState):
+        raise TypeError("state: expected jaxdmp.ControllerState (see controller_state)")
+    if not isinstance(gains, Gains):
+        raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
+    if not isinstance(dmp, DMP) or dmp.dim != 3:
+        raise ValueError("dmp: expected a jaxdmp.DMP of dimension 3")
+    if not isinstance(config, ControlConfig):
+        raise TypeError("config: expected jaxdmp.ControlConfig")
+    _check_obstacles(obstacles)
+    q, base = _check_arm_inputs(arm, q, base)
+    dtype = _checks.float_dtype(q)
+    if qd is not None:
+        qd = _checks.check_finite("qd", _checks.as_float_array("qd", qd, dtype))
+        if qd.shape != np.shape(q):
+            raise ValueError(f"qd: expected the shape of q {np.shape(q)}, got {qd.shape}")
+    for name, x in (("goal", goal), ("goal_velocity", goal_velocity)):
+        if x is not None:
+            _checks.check_last_axis(name, _checks.check_finite(name, _checks.as_array(name, x)), 3)
+    _check_dt(dt)
+    return _step_jit(arm, dmp, gains, state, jnp.asarray(q, dtype), qd, goal, goal_velocity,
+                     obstacles, dt, config, base, monitor_config)
+
+
+# --------------------------------------------------------------------------- front
+
+
+def _front(arm, dmp, g, packed, state, goal, goal_velocity, obs, base, *, config, mconfig,
+           squeeze):
+    """The front's compiled step: q, qd, dt and the qd flag in one (A, 2 dof + 2) array (one
+    transfer), the command's arrays out (the arm axis dropped for one arm)."""
+    dof = arm.dof
+    q, qd = packed[:, :dof], packed[:, dof:2 * dof]
+    dt, measured = packed[0, 2 * dof], packed[0, 2 * dof + 1] > 0
+    new, cmd = _step(arm, dmp, g, state, q, qd, goal, goal_velocity, obs, dt, config, base,
+                     mconfig, measured, unroll=True)
+    if squeeze:
+        cmd = jax.tree.map(lambda u: u[0], cmd)
+    return new, cmd
+
+
+def _front_packed(*args, **kwargs):
+    """`_front` with its outputs packed: the state less x0 (an input, unchanged) and the
+    command as one flat array, copied to the host once and split there (every returned
+    array costs ~1.5 us a call; 5 instead of 18)."""
+    new, cmd = _front(*args, **kwargs)
+    flat = jnp.concatenate([u.reshape(-1) for u in jax.tree.leaves(cmd)])
+    return (new.s, new.v, new.goal, new.t), flat
+
+
+class Controller:
+    """A stateful real-time front for one arm (or A arms sharing a scene).
+
+    Holds the controller's state on the device and a `Monitor` whose fixed-capacity obstacle
+    buffer it shares (add / move / remove never recompile; the capacity doubles, with one
+    recompile, when exceeded). One compiled step per (arm, capacity, config): a new scene,
+    goal, dt or obstacle set never recompiles. `step` returns host NumPy arrays. For the
+    lowest latency call `jaxdmp.synchronous_dispatch()` first (see there).
+
+    Args:
+        arm, dmp, gains: the model, the end-effector DMP, the Gains (compile-time constants).
+        capacity: obstacle slots. config: ControlConfig. n_arms, bases: as `Monitor`.
+        monitor_config: what `Command.distances` holds (a MonitorConfig), None for nothing
+            (a cheaper step).
+        spheres: every obstacle is a sphere (`add_capsule` then refuses a != b): the link
+            distances use the point-segment kernels (faster).
+        dt: default step, s, for `step`. dtype: float32 (default) or float64.
+
+    Example:
+        ctl = Controller(jaxdmp.kinova_gen3_arm(), dmp, jaxdmp.gains(), dt=0.01)
+        ctl.add_sphere([0.4, 0.0, 0.5], 0.05)
+        ctl.reset(q0, goal)
+        cmd = ctl.step(q_measured, qd_measured)   # cmd.q_target -> position servos
+    """
+
+    def __init__(self, arm, dmp: DMP, gains: Gains, capacity: int = 64,
+                 config: ControlConfig = ControlConfig(), n_arms: int = 1, bases=None,
+                 monitor_config: MonitorConfig | None = MonitorConfig(), spheres: bool = False,
+                 dt: float | None = None, dtype=np.float32):
+        if not isinstance(dmp, DMP) or dmp.dim != 3:
+            raise ValueError("dmp: expected a jaxdmp.DMP of dimension 3")
+        if not isinstance(gains, Gains):
+            raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
+        if not isinstance(config, ControlConfig):
+            raise TypeError("config: expected jaxdmp.ControlConfig")
+        self.arm, self.config, self.spheres = arm, config, bool(spheres)
+        self.dtype = np.dtype(dtype)
+        cast = lambda t: jax.tree.map(lambda u: np.asarray(u, self.dtype)  # noqa: E731
+                                      if np.issubdtype(np.asarray(u).dtype, np.floating)
+                                      else np.asarray(u), t)
+        self.dmp, self.gains = cast(dmp), cast(gains)
+        self.monitor = Monitor(arm, capacity, n_arms, bases, monitor_config or MonitorConfig(),
+                               self.dtype)
+        self.n_arms, self._squeeze = n_arms, n_arms == 1
+        self._q_shape = (arm.dof,) if self._squeeze else (n_arms, arm.dof)
+        self._goal_shape = (3,) if self._squeeze else (n_arms, 3)
+        self.dt = None if dt is None else self._valid_dt(dt)
+        # The largest stable dt (`rollout._check_stable`), computed once.
+        k, d, tau = (np.asarray(a, np.float64) for a in (dmp.K, dmp.D, dmp.tau))
+        self._dt_max = float(np.min(tau)) / max(float(np.max(np.sqrt(np.maximum(k, 0.0)))),
+                                                float(np.max(d)), 1e-300)
+        front = functools.partial(_front, arm, self.dmp, self.gains, config=config,
+                                  mconfig=monitor_config, squeeze=self._squeeze)
+        self._shapes = functools.partial(jax.eval_shape, front)
+        self._fn = jax.jit(functools.partial(_front_packed, *front.args, **front.keywords))
+        self._layout = None  # the command's (treedef, [(start, stop, shape)]), at first step
+        self._state_fn = jax.jit(functools.partial(_state, arm, self.dmp))
+        self._state = self._goal = self._goal_velocity = None
+        self._obs_key = self._obs = None
+
+    # ------------------------------------------------------------ obstacles (the Monitor's)
+    @property
+    def capacity(self) -> int:
+        return self.monitor.capacity
+
+    @property
+    def obstacles(self) -> Obstacles:
+        return self.monitor.obstacles
+
+    def add_capsule(self, a, b, radius) -> int:
+        """Adds a capsule obstacle (endpoints (3,), radius, m); returns its handle."""
+        if self.spheres and not np.array_equal(np.asarray(a), np.asarray(b)):
+            raise ValueError("a, b: this Controller was built with spheres=True; a capsule "
+                             "needs a == b")
+        return self.monitor.add_capsule(a, b, radius)
+
+    def add_sphere(self, center, radius) -> int:
+        """Adds a sphere obstacle; returns its handle."""
+        return self.monitor.add_sphere(center, radius)
+
+    def move(self, handle: int, a, b=None):
+        """Moves obstacle `handle` to endpoints (a, b) (a sphere: centre a)."""
+        if self.spheres and b is not None and not np.array_equal(np.asarray(a), np.asarray(b)):
+            raise ValueError("a, b: this Controller was built with spheres=True; a == b")
+        self.monitor.move(handle, a, b)
+
+    def remove(self, handle: int):
+        """Removes obstacle `handle`."""
+        self.monitor.remove(handle)
+
+    def set_base(self, pose, arm: int = 0):
+        """Sets the (4, 4) base pose of arm `arm`."""
+        self.monitor.set_base(pose, arm)
+
+    def _world(self):
+        dev = self.monitor._device_state()  # uploaded once per change of the buffer
+        if dev is not self._obs_key:
+            obs, base = dev
+            self._obs_key = dev
+            self._obs = (Obstacles(obs.capsules, obs.mask, self.spheres), base)
+        return self._obs
+
+    # ------------------------------------------------------------ state
+    def _vector(self, name, x, shape):
+        x = np.asarray(_checks.as_array(name, x), self.dtype)
+        if x.shape != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{name}: values must be finite (found NaN or inf)")
+        return x
+
+    def _valid_dt(self, dt):
+        try:
+            dt = float(dt)
+        except (TypeError, ValueError):
+            raise ValueError(f"dt: expected a positive finite number of seconds, got {dt!r}") \
+                from None
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive finite number of seconds, got {dt!r}")
+        return dt
+
+    def reset(self, q0, goal, goal_velocity=None):
+        """Starts a motion at joints q0 ((dof,) or (A, dof), rad) toward goal ((3,) or
+        (A, 3), m): phase 1, x0 = FK(q0), v = 0."""
+        q0 = self._vector("q0", q0, self._q_shape).reshape(self.n_arms, self.arm.dof)
+        goal = self._vector("goal", goal, self._goal_shape).reshape(self.n_arms, 3)
+        base = self._world()[1]
+        self._state = self._state_fn(q0, goal, base)
+        self.set_goal(goal if not self._squeeze else goal[0], goal_velocity)
+
+    def set_goal(self, goal, goal_velocity=None):
+        """A new goal (m), moving at goal_velocity (m/s, default 0) from now on. The phase and
+        x0 are kept (goal switching); the goal filter, if configured, starts from the goal
+        followed so far."""
+        if self._state is None:
+            raise RuntimeError("call reset(q0, goal) before set_goal")
+        goal = self._vector("goal", goal, self._goal_shape).reshape(self.n_arms, 3)
+        gv = (np.zeros_like(goal) if goal_velocity is None else self._vector(
+            "goal_velocity", goal_velocity, self._goal_shape).reshape(self.n_arms, 3))
+        self._goal, self._goal_velocity = jax.device_put((goal, gv))
+        # Device arrays throughout: a NumPy leaf would be another signature of the step.
+        self._state = self._state._replace(t=jax.device_put(
+            np.zeros(np.shape(self._state.t), self.dtype)))
+
+    @property
+    def state(self) -> ControllerState | None:
+        """The controller's state ((A, ...) arrays), None before `reset`. Assignable (to
+        restore a saved state; shapes and dtype as `reset` makes them)."""
+        return self._state
+
+    @state.setter
+    def state(self, state: ControllerState):
+        if self._state is None:
+            raise RuntimeError("call reset(q0, goal) before setting the state")
+        if not isinstance(state, ControllerState):
+            raise TypeError("state: expected jaxdmp.ControllerState")
+        for name, new, old in zip(state._fields, state, self._state):
+            kind = np.dtype(getattr(new, "dtype", np.asarray(new).dtype))
+            if np.shape(new) != np.shape(old) or kind != self.dtype:
+                raise ValueError(f"state.{name}: expected {self.dtype} {np.shape(old)}, got "
+                                 f"{kind} {np.shape(new)}")
+        self._state = jax.device_put(state)
+
+    # ------------------------------------------------------------ step
+    def step(self, q, qd=None, dt=None) -> Command:
+        """One control step from the measured joints q ((dof,) or (A, dof), rad) and
+        optionally rates qd (same shape, rad/s); dt, s (default: the constructor's).
+        Returns the Command as host NumPy arrays."""
+        if self._state is None:
+            raise RuntimeError("call reset(q0, goal) before step")
+        dof, shape = self.arm.dof, self._q_shape
+        dt = self.dt if dt is None else self._valid_dt(dt)
+        if dt is None:
+            raise ValueError("dt: no step given (pass dt, or dt= to the Controller)")
+        if not dt < self._dt_max:
+            raise ValueError(f"dt = {dt} s is too large for this DMP: dt * max(sqrt(K), D) / "
+                             f"tau must be < 1 (dt < {self._dt_max:.4g} s)")
+        packed = np.empty((self.n_arms, 2 * dof + 2), self.dtype)
+        packed[:, :dof] = self._vector("q", q, shape)
+        packed[:, dof:2 * dof] = 0.0 if qd is None else self._vector("qd", qd, shape)
+        packed[:, 2 * dof] = dt
+        packed[:, 2 * dof + 1] = qd is not None
+        obs, base = self._world()
+        args = (packed, self._state, self._goal, self._goal_velocity, obs, base)
+        if self._layout is None:
+            self._layout = _layout(self._shapes(*args)[1])
+        (s, v, goal, t), flat = self._fn(*args)
+        self._state = ControllerState(s, self._state.x0, v, goal, t)
+        treedef, parts = self._layout
+        flat = np.array(flat)  # a copy (~0.3 us): writable arrays, independent of the device
+        return jax.tree.unflatten(treedef, [flat[i:j].reshape(shape) for i, j, shape in parts])
+
+
+def _layout(cmd_shapes):
+    """(treedef, [(start, stop, shape)]) of the command's leaves in `_front_packed`'s flat
+    array."""
+    leaves, treedef = jax.tree.flatten(cmd_shapes)
+    parts, start = [], 0
+    for leaf in leaves:
+        size = int(np.prod(leaf.shape))
+        parts.append((start, start + size, leaf.shape))
+        start += size
+    return treedef, parts

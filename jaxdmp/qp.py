@@ -1,0 +1,453 @@
+"""A small dense QP solver for batches of tiny problems, differentiable by implicit gradients.
+
+    minimise 1/2 x^T P x + c^T x   subject to   G x <= h,   lower <= x <= upper
+
+for n ~ 7-14 variables and m ~ tens of inequality rows, with leading batch dimensions (one
+problem per arm and control step of a rollout: 1024 x 1000 solves).
+
+Algorithm: Mehrotra's predictor-corrector primal-dual interior point with a fixed, static
+iteration count. Why this one:
+- a fixed number of identical iterations is branch-free (one `fori_loop`, every problem of
+  the batch does the same work: no per-problem `while_loop` running to the slowest lane);
+- it converges in ~10-15 iterations from a cold start whatever the active set (a dual active
+  set method needs one iteration per active-set change, ADMM tens to hundreds of iterations
+  and an exact factorisation changes with P and G every control step anyway);
+- the slacks and multipliers of every inequality row eliminate analytically, so each
+  iteration factors one n x n matrix P + G^T D G + diag (a 7 x 7 Cholesky), reused by the
+  predictor and the corrector.
+The linear algebra is written out over the small axes (Python loops over the static n and
+m, each step one element-wise operation on the whole batch, the batch leading), with
+fusion barriers (`_once`) on every shared intermediate: batched LAPACK calls
+(jnp.linalg.cholesky + cho_solve of 1024 x 7 x 7) were 5x slower than these columns, and
+without the barriers XLA:CPU copied each Cholesky column into every later consumer (an
+iteration took ~19 ms at 1024 problems and compiled for minutes).
+Measured (1024 problems, n = 7, m = 16 + box bounds, float32, one CPU device of a shared,
+loaded 2-core machine, so only the ratio is solid): qpax 0.1.4 (a JAX PDIP, `vmap` of a
+`while_loop`) 353 ms forward, 423 ms gradient (load ~10); this solver, 16 iterations,
+107 ms forward (min of 20; median 232 ms), 180 ms gradient w.r.t. c (load 10-17).
+~100 kernels an iteration: launch-bound, and far above the arm rollout's budget (~1.8 ms a
+step for 1024 arms); fewer iterations, a warm start or solving only the problems with a
+violated damper are the ways left (see issue 18's notes).
+
+Infeasibility (a documented relaxation): every row of G x <= h is elastic,
+    G x - e <= h,  e >= 0,  with the cost  penalty * sum(e)
+added (an exact L1 penalty: for penalty above the largest multiplier of the objective
+normalised by max_j P_jj, the solution is that of the original problem; the normalised
+multipliers then satisfy 0 <= z <= penalty). An infeasible
+problem thus returns the x that minimises the cost plus penalty times the total violation,
+and `relaxed` says so. The box bounds are hard (lower <= upper is required; inside `jit`
+an upper bound below its lower one is raised to it); +-inf bounds are absent.
+No NaN/inf for finite input: every division is by a quantity kept positive (the
+fraction-to-boundary rule and floors), and a problem that has converged stops moving.
+
+Gradients: `jax.custom_vjp` by implicit differentiation of the KKT conditions at the
+solution, on the active set (rows with multiplier > slack; bounds likewise; elastic rows
+whose penalty is saturated act as the fixed force penalty * g_i): one symmetric KKT solve
+by its Schur complement on the active rows (a small ridge keeps linearly dependent active
+rows, e.g. duplicated constraints, finite). The iterations are never differentiated.
+P must be symmetric positive definite (it is symmetrised; a tiny ridge guards semidefinite
+P only against NaN, not against a wrong answer of an unbounded problem).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdmp import _checks
+
+__all__ = ["QPSolution", "solve_qp"]
+
+ITERATIONS = 16
+PENALTY = 1e4
+
+
+class QPSolution(NamedTuple):
+    """A batch of QP solutions.
+
+    Attributes:
+        x: (..., n) the minimiser (differentiable: implicit gradients).
+        z: (..., m) multipliers of G x <= h (>= 0; no gradient).
+        z_lower, z_upper: (..., n) multipliers of the bounds (no gradient).
+        relaxed: (...) bool, the elastic relaxation was used: G x <= h is violated at x by
+            more than a tolerance (the problem was infeasible, or a multiplier would exceed
+            `penalty`).
+        violation: (...) max(0, max_i (G x - h)_i), the violation of the rows at x.
+    """
+
+    x: jax.Array
+    z: jax.Array
+    z_lower: jax.Array
+    z_upper: jax.Array
+    relaxed: jax.Array
+    violation: jax.Array
+
+
+# ------------------------------------------------------------------ small linear algebra
+# Arrays keep the batch leading, (..., n) vectors and (..., n, n) matrices; the loops over
+# the static small axes are written out in Python, each step one element-wise operation on
+# the whole batch. Batched LAPACK calls (jnp.linalg.cholesky + cho_solve, 1024 x 7 x 7:
+# 1.44 ms) are 5x slower than these columns (0.26 ms); written out fully on scalar
+# components the iteration compiled for minutes (XLA fuses the whole graph, copying shared
+# producers into every consumer) or, with barriers, ran as ~800 kernels.
+
+
+def _once(x):
+    """x computed once, as one array that its consumers read. XLA:CPU copies a cheap
+    element-wise producer into every consumer kernel (never a division), so a chain like a
+    Cholesky factorisation, each column read by all later ones, is recomputed exponentially
+    often (an iteration took 19 ms at 1024 problems and compiled for minutes without these
+    barriers). Same as `jaxdmp._fusion.materialize`, repeated so that this module imports
+    nothing of jaxdmp but `_checks`."""
+    return x / jnp.where(jnp.isnan(x), 2.0, 1.0)
+
+
+def _sum(x):
+    """Sum over the last (small) axis written out: a reduce over a small axis is a slow
+    library call on XLA:CPU (DEVELOPERS.md)."""
+    out = x[..., 0]
+    for i in range(1, x.shape[-1]):
+        out = out + x[..., i]
+    return out
+
+
+def _min(x):
+    """Min over the last (small) axis, written out (see `_sum`)."""
+    out = x[..., 0]
+    for i in range(1, x.shape[-1]):
+        out = jnp.minimum(out, x[..., i])
+    return out
+
+
+def _matvec(A, v):
+    """A v for A (..., r, k), v (..., k): sum over k written out (no small reduce)."""
+    out = A[..., :, 0] * v[..., 0:1]
+    for k in range(1, A.shape[-1]):
+        out = out + A[..., :, k] * v[..., k:k + 1]
+    return out
+
+
+def _rmatvec(A, v):
+    """A^T v for A (..., r, k), v (..., r)."""
+    out = A[..., 0, :] * v[..., 0:1]
+    for i in range(1, A.shape[-2]):
+        out = out + A[..., i, :] * v[..., i:i + 1]
+    return out
+
+
+def _chol(M):
+    """Lower Cholesky factor of symmetric M (..., n, n) by columns, pivots floored
+    (relative to the diagonal) so that a semidefinite M stays finite.
+    Returns (L (..., n, n), 1 / diag(L) (..., n))."""
+    n = M.shape[-1]
+    dtype = M.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    tiny = float(jnp.finfo(dtype).tiny) * 1e6
+    idx = np.arange(n)
+    cols, invs = [], []
+    for j in range(n):
+        v = M[..., :, j]
+        for k in range(j):
+            v = v - cols[k] * cols[k][..., j:j + 1]
+        piv = jnp.maximum(v[..., j], eps * jnp.abs(M[..., j, j]) + tiny)
+        inv = jax.lax.rsqrt(piv)
+        cols.append(_once(jnp.where(idx >= j, v * inv[..., None], 0.0)))
+        invs.append(inv)
+    return jnp.stack(cols, axis=-1), jnp.stack(invs, axis=-1)
+
+
+def _chol_solve(L, inv, b):
+    """M^-1 b for `_chol`'s factor of M; b (..., n). Column-oriented substitutions: one
+    vector operation per column."""
+    n = b.shape[-1]
+    r, ys = b, []
+    for j in range(n):  # L y = b
+        yj = r[..., j] * inv[..., j]
+        ys.append(yj)
+        r = _once(r - L[..., :, j] * yj[..., None])
+    r, xs = jnp.stack(ys, axis=-1), [None] * n
+    for j in reversed(range(n)):  # L^T x = y; column j of L^T is row j of L
+        xj = r[..., j] * inv[..., j]
+        xs[j] = xj
+        r = _once(r - L[..., j, :] * xj[..., None])
+    return jnp.stack(xs, axis=-1)
+
+
+def _outer_sum(G, d):
+    """G^T diag(d) G for G (..., m, n), d (..., m): a sum of m outer products."""
+    out = None
+    for k in range(G.shape[-2]):
+        g = G[..., k, :]
+        t = g[..., :, None] * (d[..., k, None, None] * g[..., None, :])
+        out = t if out is None else out + t
+    return out
+
+
+# ------------------------------------------------------------------ interior point
+
+
+def _prepare(P, c, G, h, lower, upper):
+    """Symmetrised P, the bounds' masks and finite values (+-inf: absent; an upper bound
+    below its lower one raised to it)."""
+    P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
+    hl, hu = jnp.isfinite(lower), jnp.isfinite(upper)
+    lb = jnp.where(hl, lower, 0.0)
+    ub = jnp.where(hu, upper, 0.0)
+    ub = jnp.where(hl & hu, jnp.maximum(ub, lb), ub)
+    return P, c, G, h, lb, ub, hl, hu
+
+
+def _interior_point(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
+    """Mehrotra predictor-corrector on the elastic problem (module docstring); arrays of
+    one batch shape (...). Returns the final iterate (x, w, z, e, y, wu, zu, wl, zl):
+    w = h + e - G x the rows' slacks (..., m), z their multipliers, e the elastic
+    violations, y = penalty - z their multipliers; wu = upper - x, wl = x - lower and zu,
+    zl the bounds' (..., n)."""
+    n, m = c.shape[-1], h.shape[-1]
+    dtype = c.dtype
+    fl, fu = hl.astype(dtype), hu.astype(dtype)
+    rho = jnp.asarray(penalty, dtype)
+    eps = float(jnp.finfo(dtype).eps)
+    tiny = float(jnp.finfo(dtype).tiny) * 1e6
+    scale = jnp.maximum(1.0, -_min(-jnp.abs(jnp.concatenate([c, h], axis=-1))))
+    mu_floor = eps * scale
+    count = jnp.maximum(2.0 * m + _sum(jnp.concatenate([fl, fu], axis=-1)), 1.0)
+    ridge = eps * (1.0 + jnp.abs(jnp.diagonal(P, axis1=-2, axis2=-1)))
+
+    # Start: x = 0 clipped into the box; every complementary product 1 (e y = 1 with
+    # y = penalty - 1, so the dual residual of the elastic rows starts at 0).
+    x = jnp.where(hl, jnp.maximum(0.0, lb), 0.0)
+    x = jnp.where(hu, jnp.minimum(x, ub), x)
+    onem = jnp.ones_like(h)
+    # Slacks at their values where those exceed 1 (no initial residual there), else 1.
+    w0 = jnp.maximum(h - (_matvec(G, x) if m else 0.0), 1.0)
+    wu0 = jnp.where(hu, jnp.maximum(ub - x, 1.0), 1.0)
+    wl0 = jnp.where(hl, jnp.maximum(x - lb, 1.0), 1.0)
+    state = (x, w0, onem, onem / (rho - 1.0), onem * (rho - 1.0), wu0, fu, wl0, fl)
+
+    def body(_, st):
+        x, w, z, e, y, wu, zu, wl, zl = st
+        rx = _matvec(P, x) + c + zu - zl
+        if m:
+            rx = rx + _rmatvec(G, z)
+        ry = z + y - rho
+        rz = (_matvec(G, x) if m else jnp.zeros_like(h)) - e + w - h
+        ru = fu * (x + wu - ub)
+        rl = fl * (wl - x + lb)
+        cwz, cey, cu, cl = w * z, e * y, wu * zu, wl * zl
+        mu = _once(_sum(jnp.concatenate([cwz, cey, cu, cl], axis=-1)) / count)
+        # The rows eliminate: dz = D^-1 (G dx + r) with D = e / y + w / z.
+        dinv = _once(y * z / (e * z + w * y))
+        bu, bl = fu * zu / wu, fl * zl / wl
+        M = P + (_outer_sum(G, dinv) if m else 0.0)
+        M = M + jnp.eye(n, dtype=dtype) * (bu + bl + ridge)[..., None, :]
+        L, inv = _chol(_once(M))
+
+        def direction(r_wz, r_ey, r_u, r_l):
+            rr = _once(rz + (r_ey - e * ry) / y - r_wz / z)
+            rhs = -rx - fu * (zu * ru - r_u) / wu + fl * (zl * rl - r_l) / wl
+            if m:
+                rhs = rhs - _rmatvec(G, dinv * rr)
+            dx = _chol_solve(L, inv, _once(rhs))
+            dz = dinv * ((_matvec(G, dx) if m else 0.0) + rr)
+            dw = (-r_wz - w * dz) / z
+            dy = -ry - dz
+            de = (-r_ey - e * dy) / y
+            dwu = fu * (-ru - dx)
+            dzu = fu * (-r_u - zu * dwu) / wu
+            dwl = fl * (-rl + dx)
+            dzl = fl * (-r_l - zl * dwl) / wl
+            return tuple(_once(v) for v in (dx, dw, dz, de, dy, dwu, dzu, dwl, dzl))
+
+        def step_length(d):
+            vs = jnp.concatenate(st[1:], axis=-1)
+            dvs = jnp.concatenate(d[1:], axis=-1)
+            neg = dvs < 0
+            ratio = jnp.where(neg, -vs / jnp.where(neg, dvs, -1.0), 1.0)
+            return _once(jnp.minimum(1.0, _min(ratio)))
+
+        aff = direction(cwz, cey, cu, cl)
+        a = step_length(aff)[..., None]
+        mu_aff = _sum(jnp.concatenate([(w + a * aff[1]) * (z + a * aff[2]),
+                                       (e + a * aff[3]) * (y + a * aff[4]),
+                                       (wu + a * aff[5]) * (zu + a * aff[6]) * fu,
+                                       (wl + a * aff[7]) * (zl + a * aff[8]) * fl], -1)) / count
+        sigma = jnp.clip(mu_aff / jnp.maximum(mu, tiny), 0.0, 1.0) ** 3
+        t = (sigma * mu)[..., None]
+        cor = direction(cwz + aff[1] * aff[2] - t, cey + aff[3] * aff[4] - t,
+                        cu + fu * (aff[5] * aff[6] - t), cl + fl * (aff[7] * aff[8] - t))
+        alpha = jnp.minimum(1.0, 0.995 * step_length(cor))
+        # A converged problem stops moving (its next Newton systems would be ill-conditioned).
+        alpha = jnp.where(mu > mu_floor, alpha, 0.0)[..., None]
+        new = [st[0] + alpha * cor[0]]
+        new += [jnp.maximum(v + alpha * dv, tiny) for v, dv in zip(st[1:], cor[1:])]
+        # Absent bounds keep their neutral slack 1 and multiplier 0.
+        new[5], new[6] = jnp.where(hu, new[5], 1.0), jnp.where(hu, new[6], 0.0)
+        new[7], new[8] = jnp.where(hl, new[7], 1.0), jnp.where(hl, new[8], 0.0)
+        return tuple(new)
+
+    return jax.lax.fori_loop(0, iterations, body, state)
+
+
+# ------------------------------------------------------------------ implicit gradient
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(6, 7))
+def _qp(P, c, G, h, lower, upper, iterations, penalty):
+    return _qp_fwd(P, c, G, h, lower, upper, iterations, penalty)[0]
+
+
+def _qp_fwd(P, c, G, h, lower, upper, iterations, penalty):
+    Pb, cb, Gb, hb, lb, ub, hl, hu = _prepare(P, c, G, h, lower, upper)
+    # The objective normalised by its largest curvature (x unchanged, multipliers scaled):
+    # the fixed iteration count and the unit starting point then fit any scale of P
+    # (P = 0.01 I oscillated between the bounds for 30 iterations unscaled).
+    diag = jnp.diagonal(Pb, axis1=-2, axis2=-1)
+    scale = jnp.maximum(-_min(-diag), float(jnp.finfo(Pb.dtype).tiny) * 1e6)
+    inv = 1.0 / scale
+    x, w, z, e, y, wu, zu, wl, zl = _interior_point(Pb * inv[..., None, None],
+                                                    cb * inv[..., None], Gb, hb, lb, ub,
+                                                    hl, hu, iterations, penalty)
+    z, zl, zu = (v * scale[..., None] for v in (z, zl, zu))
+    y = y * scale[..., None]
+    return (x, z, zl, zu, e), (Pb, Gb, x, w, z, e, y, wu, zu, wl, zl, hl, hu)
+
+
+def _qp_bwd(iterations, penalty, res, cts):
+    """VJP of x by the implicit function theorem on the active-set KKT system (module
+    docstring). K [u; v] = [xbar; 0] with K = [[P, A^T], [A, 0]], A the active rows:
+    cbar = -u, hbar_i = v_i, Gbar_i = -(z_i u + v_i x), Pbar = -(u x^T + x u^T) / 2, and
+    the active bounds' bars from the residual xbar - P u - A^T v. Bounds that are active
+    fix their variables (eliminated); the active rows by their Schur complement."""
+    P, G, x, w, z, e, y, wu, zu, wl, zl, hl, hu = res
+    xbar = cts[0]
+    n, m = x.shape[-1], z.shape[-1]
+    dtype = x.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    # Active: the multiplier above its slack. An elastic row whose violation e exceeds its
+    # multiplier y is saturated (z = penalty: a fixed force, no equality).
+    act_u, act_l = hu & (zu > wu), hl & (zl > wl)
+    free = jnp.where(act_u | act_l, 0.0, 1.0).astype(dtype)
+    act = jnp.where((z > w) & (y > e), 1.0, 0.0).astype(dtype)
+    Pt = P * free[..., :, None] * free[..., None, :] + jnp.eye(n, dtype=dtype) * (1.0 - free)[
+        ..., None, :]
+    L, inv = _chol(Pt)
+    u = _chol_solve(L, inv, xbar * free)
+    v = jnp.zeros_like(z)
+    if m:
+        Gt = G * act[..., :, None] * free[..., None, :]
+        Y = jnp.stack([_chol_solve(L, inv, Gt[..., i, :]) for i in range(m)], axis=-2)
+        S = None  # Gt Y^T (..., m, m), summed over n
+        for j in range(n):
+            t = Gt[..., :, j, None] * Y[..., None, :, j]
+            S = t if S is None else S + t
+        ridge = (1e3 * eps) * jnp.maximum(1.0, jnp.max(jnp.abs(
+            jnp.diagonal(S, axis1=-2, axis2=-1)), axis=-1))
+        S = S + jnp.eye(m, dtype=dtype) * (1.0 - act + ridge[..., None] * act)[..., None, :]
+        Ls, invs = _chol(S)
+        v = _chol_solve(Ls, invs, _matvec(Gt, u)) * act
+        u = u - _rmatvec(Y, v)
+    resid = xbar - _matvec(P, u) - (_rmatvec(G, v) if m else 0.0)
+    cbar = -u
+    Pbar = -0.5 * (u[..., :, None] * x[..., None, :] + x[..., :, None] * u[..., None, :])
+    Gbar = -(z[..., :, None] * u[..., None, :] + v[..., :, None] * x[..., None, :])
+    return (Pbar, cbar, Gbar, v, jnp.where(act_l, resid, 0.0), jnp.where(act_u, resid, 0.0))
+
+
+_qp.defvjp(_qp_fwd, _qp_bwd)
+
+
+def _solve(P, c, G, h, lower, upper, iterations=ITERATIONS, penalty=PENALTY):
+    """The solver for callers inside `jit` (the safety layer): arrays P (..., n, n), c
+    (..., n), G (..., m, n), h (..., m), lower, upper (..., n) (+-inf: absent), broadcast
+    here to one batch shape and dtype. Returns (x, z, z_lower, z_upper, e); x carries the
+    implicit gradients to every input, the multipliers and elastic violations e none."""
+    dtype = _checks.float_dtype(P, c, G, h, lower, upper)
+    n, m = c.shape[-1], h.shape[-1]
+    shape = jnp.broadcast_shapes(P.shape[:-2], c.shape[:-1], G.shape[:-2], h.shape[:-1],
+                                 lower.shape[:-1], upper.shape[:-1])
+    b = lambda v, tail: jnp.broadcast_to(jnp.asarray(v, dtype), (*shape, *tail))  # noqa: E731
+    x, z, zl, zu, e = _qp(b(P, (n, n)), b(c, (n,)), b(G, (m, n)), b(h, (m,)),
+                          b(lower, (n,)), b(upper, (n,)), int(iterations), float(penalty))
+    sg = jax.lax.stop_gradient
+    return x, sg(z), sg(zl), sg(zu), sg(e)
+
+
+def _tolerance(dtype):
+    return float(np.sqrt(jnp.finfo(dtype).eps)) * 10.0
+
+
+@partial(jax.jit, static_argnames=("iterations", "penalty"))
+def _solve_stacked(P, c, G, h, lower, upper, iterations, penalty):
+    x, z, zl, zu, _ = _solve(P, c, G, h, lower, upper, iterations, penalty)
+    if h.shape[-1]:
+        viol = jnp.maximum(jnp.max(_matvec(jax.lax.stop_gradient(G), jax.lax.stop_gradient(x))
+                                   - h, axis=-1), 0.0)
+        hs = jnp.max(jnp.abs(h), axis=-1)
+    else:
+        viol = hs = jnp.zeros(x.shape[:-1], x.dtype)
+    relaxed = viol > _tolerance(x.dtype) * (1.0 + hs)
+    return QPSolution(x, z, zl, zu, relaxed, jax.lax.stop_gradient(viol))
+
+
+def solve_qp(P, c, G=None, h=None, lower=None, upper=None, *, iterations: int = ITERATIONS,
+             penalty: float = PENALTY) -> QPSolution:
+    """Solve a batch of small dense QPs (module docstring for the method and its limits).
+
+        minimise 1/2 x^T P x + c^T x   s.t.   G x <= h,   lower <= x <= upper
+
+    Args:
+        P: (..., n, n) symmetric positive definite (symmetrised).
+        c: (..., n).
+        G, h: (..., m, n) and (..., m), or both None (bounds only).
+        lower, upper: (..., n) bounds, +-inf or None for none; lower <= upper.
+        iterations: interior-point iterations (static; 16 reach ~1e-10 in float64 on the
+            tests' problems).
+        penalty: the elastic relaxation's L1 weight (static), relative to the objective
+            normalised by its largest curvature max_j P_jj: exact while every multiplier
+            stays below penalty * max_j P_jj.
+
+    Returns:
+        QPSolution. `x` is differentiable w.r.t. P, c, G, h, lower, upper (implicit).
+    """
+    dtype = _checks.float_dtype(*(_checks.as_array(k, v) for k, v in
+                                  dict(P=P, c=c, G=G, h=h, lower=lower, upper=upper).items()
+                                  if v is not None))
+    P = _checks.check_finite("P", _checks.as_float_array("P", P, dtype))
+    c = _checks.check_finite("c", _checks.as_float_array("c", c, dtype))
+    n = c.shape[-1] if c.ndim else 0
+    if n == 0:
+        raise ValueError(f"c: expected shape (..., n) with n >= 1, got {tuple(c.shape)}")
+    if P.ndim < 2 or P.shape[-2:] != (n, n):
+        raise ValueError(f"P: expected shape (..., {n}, {n}), got {tuple(P.shape)}")
+    if (G is None) != (h is None):
+        raise ValueError("G, h: give both or neither")
+    if G is None:
+        G = jnp.zeros((0, n), dtype)
+        h = jnp.zeros((0,), dtype)
+    G = _checks.check_finite("G", _checks.as_float_array("G", G, dtype))
+    h = _checks.check_finite("h", _checks.as_float_array("h", h, dtype))
+    if G.ndim < 2 or G.shape[-1] != n:
+        raise ValueError(f"G: expected shape (..., m, {n}), got {tuple(G.shape)}")
+    if h.ndim < 1 or h.shape[-1] != G.shape[-2]:
+        raise ValueError(f"h: expected shape (..., {G.shape[-2]}), got {tuple(h.shape)}")
+    bounds = []
+    for name, v, fill in (("lower", lower, -np.inf), ("upper", upper, np.inf)):
+        v = jnp.full((n,), fill, dtype) if v is None else _checks.as_float_array(name, v, dtype)
+        _checks.check_last_axis(name, v, n)
+        if _checks.is_concrete(v) and bool(np.any(np.isnan(np.asarray(v)))):
+            raise ValueError(f"{name}: values must not be NaN")
+        bounds.append(v)
+    lower, upper = bounds
+    if (_checks.is_concrete(lower) and _checks.is_concrete(upper)
+            and bool(np.any(np.asarray(lower) > np.asarray(upper)))):
+        raise ValueError("lower, upper: lower must be <= upper")
+    if iterations < 1:
+        raise ValueError(f"iterations: must be >= 1, got {iterations}")
+    if not penalty > 0:
+        raise ValueError(f"penalty: must be > 0, got {penalty}")
+    return _solve_stacked(P, c, G, h, lower, upper, int(iterations), float(penalty))

@@ -1,0 +1,207 @@
+"""jaxdmp.qp against quadprog (Goldfarb-Idnani, an independent dual active-set solver), KKT
+residuals, hand-derived relaxations, and central finite differences of the implicit
+gradients. One problem shape (B, 7, 16) throughout, so that one compilation serves."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdmp.qp import solve_qp
+
+quadprog = pytest.importorskip("quadprog")
+
+B, N, M = 24, 7, 16
+
+
+def _instances(seed, tight=True):
+    """Random strictly convex QPs with a known feasible point: rows through or near it
+    (many active at the solution: the unconstrained minimiser is pushed far outside by a
+    large c), box bounds around it."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(B, N, N))
+    P = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(N)
+    xs = rng.normal(size=(B, N))
+    G = rng.normal(size=(B, M, N))
+    slack = rng.uniform(0.01, 1.0, (B, M)) * np.where(rng.random((B, M)) < (0.5 if tight
+                                                                            else 0.0), 0.1, 1.0)
+    h = np.einsum("bij,bj->bi", G, xs) + slack
+    c = rng.normal(size=(B, N)) * 10.0
+    lo = xs - rng.uniform(0.2, 2.0, (B, N))
+    hi = xs + rng.uniform(0.2, 2.0, (B, N))
+    return P, c, G, h, lo, hi
+
+
+def _reference(P, c, G, h, lo, hi):
+    """quadprog per problem: min 1/2 x'Px - a'x s.t. C'x >= b."""
+    out = []
+    for b in range(P.shape[0]):
+        rows, rhs = [-G[b]], [-h[b]]
+        for j in range(N):
+            e = np.eye(N)[j]
+            if np.isfinite(lo[b, j]):
+                rows.append(e[None]), rhs.append([lo[b, j]])
+            if np.isfinite(hi[b, j]):
+                rows.append(-e[None]), rhs.append([-hi[b, j]])
+        C = np.vstack(rows).T
+        out.append(quadprog.solve_qp(P[b], -c[b], C, np.concatenate(rhs), 0)[0])
+    return np.stack(out)
+
+
+def _kkt(sol, P, c, G, h, lo, hi):
+    x, z = np.asarray(sol.x), np.asarray(sol.z)
+    zl, zu = np.asarray(sol.z_lower), np.asarray(sol.z_upper)
+    stat = np.einsum("bij,bj->bi", P, x) + c + np.einsum("bij,bi->bj", G, z) + zu - zl
+    prim = np.maximum(np.einsum("bij,bj->bi", G, x) - h, 0.0)
+    slack = h - np.einsum("bij,bj->bi", G, x)
+    comp = np.abs(z * slack)
+    lo_s = np.where(np.isfinite(lo), x - lo, 1.0)
+    hi_s = np.where(np.isfinite(hi), hi - x, 1.0)
+    return (np.abs(stat).max(), prim.max(), comp.max(),
+            max(np.abs(zl * lo_s).max(), np.abs(zu * hi_s).max()),
+            min(z.min(), zl.min(), zu.min()))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_against_quadprog_many_active(seed):
+    data = _instances(seed)
+    sol = solve_qp(*data)
+    ref = _reference(*data)
+    assert sol.x.dtype == jnp.float64
+    np.testing.assert_allclose(np.asarray(sol.x), ref, atol=1e-6)
+    # The unconstrained minimisers are infeasible: several rows active per problem.
+    unc = -np.linalg.solve(data[0], data[1][..., None])[..., 0]
+    assert (np.einsum("bij,bj->bi", data[2], unc) > data[3]).any(axis=-1).all()
+    n_active = (np.asarray(sol.z) > 1e-6).sum(axis=-1)
+    assert n_active.mean() >= 2.0
+    stat, prim, comp, bcomp, zmin = _kkt(sol, *data)
+    scale = 1.0 + np.abs(data[1]).max()  # |c| ~ 30: the multipliers' scale
+    assert stat < 1e-8 * scale and prim < 1e-8 and comp < 1e-8 * scale, (stat, prim, comp)
+    assert bcomp < 1e-8 * scale and zmin >= 0.0, (bcomp, zmin)
+    assert not np.asarray(sol.relaxed).any()
+
+
+def test_degenerate_rows_and_bounds_only():
+    P, c, G, h, lo, hi = _instances(3)
+    G, h = G.copy(), h.copy()
+    # Problem 0: parallel duplicates of row 0 (and a scaled copy); problem 1: zero rows;
+    # problem 2: bounds only (every row zero with h > 0); problem 3: no bounds at all.
+    G[0, 1], h[0, 1] = G[0, 0], h[0, 0]
+    G[0, 2], h[0, 2] = 3.0 * G[0, 0], 3.0 * h[0, 0]
+    G[1, 5:], h[1, 5:] = 0.0, 0.5
+    G[2], h[2] = 0.0, 1.0
+    lo, hi = lo.copy(), hi.copy()
+    lo[3], hi[3] = -np.inf, np.inf
+    sol = solve_qp(P, c, G, h, lo, hi)
+    keep = [np.ones(M, bool) for _ in range(B)]
+    keep[0][1:3] = False
+    keep[1][5:] = False
+    ref = []
+    for b in range(B):
+        k = keep[b]
+        if b == 2:  # bounds only
+            ref.append(_reference(P[b:b + 1], c[b:b + 1], np.zeros((1, 0, N)),
+                                  np.zeros((1, 0)), lo[b:b + 1], hi[b:b + 1])[0])
+            continue
+        ref.append(_reference(P[b:b + 1], c[b:b + 1], G[b:b + 1][:, k], h[b:b + 1][:, k],
+                              lo[b:b + 1], hi[b:b + 1])[0])
+    np.testing.assert_allclose(np.asarray(sol.x), np.stack(ref), atol=1e-6)
+    # And the same bounds-only problems without G at all.
+    only = solve_qp(P[:1], c[:1], lower=lo[:1], upper=hi[:1])
+    np.testing.assert_allclose(np.asarray(only.x), _reference(
+        P[:1], c[:1], np.zeros((1, 0, N)), np.zeros((1, 0)), lo[:1], hi[:1]), atol=1e-6)
+
+
+def test_infeasible_is_relaxed_finite():
+    """Hand-derived: min 1/2 |x|^2 s.t. x_0 <= -1 and x_0 >= 1 (both rows, every other row
+    harmless). Elastic: 1/2 x_0^2 + penalty (max(0, x_0 + 1) + max(0, 1 - x_0)) is
+    1/2 x_0^2 + 2 penalty on [-1, 1]: x = 0, relaxed, violation 1."""
+    P = np.broadcast_to(np.eye(N), (B, N, N))
+    c = np.zeros((B, N))
+    G = np.zeros((B, M, N))
+    h = np.ones((B, M))
+    G[:, 0, 0], h[:, 0] = 1.0, -1.0
+    G[:, 1, 0], h[:, 1] = -1.0, -1.0
+    sol = solve_qp(P, c, G, h, -10 * np.ones((B, N)), 10 * np.ones((B, N)))
+    assert np.all(np.isfinite(np.asarray(sol.x)))
+    np.testing.assert_allclose(np.asarray(sol.x), 0.0, atol=1e-6)
+    assert np.asarray(sol.relaxed).all()
+    np.testing.assert_allclose(np.asarray(sol.violation), 1.0, atol=1e-6)
+    g = jax.grad(lambda cc: solve_qp(P, cc, G, h, -10 * np.ones((B, N)),
+                                     10 * np.ones((B, N))).x.sum())(jnp.asarray(c))
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_float32_stays_float32():
+    data = [v.astype(np.float32) for v in _instances(4, tight=False)]
+    sol = solve_qp(*data)
+    assert sol.x.dtype == jnp.float32
+    ref = _reference(*[v.astype(np.float64) for v in data])
+    assert np.all(np.isfinite(np.asarray(sol.x)))
+    err = np.abs(np.asarray(sol.x) - ref).max(axis=-1)
+    assert np.median(err) < 1e-4 and err.max() < 1e-2
+
+
+@pytest.fixture(scope="module")
+def grad_case():
+    P, c, G, h, lo, hi = _instances(5)
+    wts = np.random.default_rng(9).normal(size=(B, N))
+    sol = solve_qp(P, c, G, h, lo, hi)
+    # Finite differences need strict complementarity: keep the problems where every row
+    # and bound is clearly active (multiplier) or clearly inactive (slack).
+    x, z = np.asarray(sol.x), np.asarray(sol.z)
+    slack = h - np.einsum("bij,bj->bi", G, x)
+    gap_rows = np.maximum(z, slack).min(axis=-1)
+    gap_b = np.minimum(np.maximum(np.asarray(sol.z_lower), x - lo),
+                       np.maximum(np.asarray(sol.z_upper), hi - x)).min(axis=-1)
+    good = (gap_rows > 1e-2) & (gap_b > 1e-2)
+    assert good.sum() >= B // 4
+
+    def loss(P, c, G, h, lo, hi):
+        return jnp.sum(solve_qp(P, c, G, h, lo, hi).x * wts, axis=-1)
+
+    grads = jax.grad(lambda *a: loss(*a).sum(), argnums=tuple(range(6)))(
+        *map(jnp.asarray, (P, c, G, h, lo, hi)))
+    return (P, c, G, h, lo, hi), loss, grads, good
+
+
+@pytest.mark.parametrize("arg,entries", [
+    (1, [(j,) for j in range(N)]),                      # c
+    (3, [(i,) for i in range(M)]),                      # h
+    (4, [(j,) for j in range(N)]),                      # lower
+    (5, [(j,) for j in range(N)]),                      # upper
+    (0, [(0, 0), (1, 2), (3, 5), (6, 6)]),              # P (symmetric perturbation)
+    (2, [(0, 0), (2, 3), (5, 6), (9, 1), (15, 4)]),     # G
+])
+def test_gradients_central_differences(grad_case, arg, entries):
+    data, loss, grads, good = grad_case
+    # x is piecewise affine in c, h and the bounds (central differences exact within a
+    # piece) and smooth in P, G: a step well above the solver's ~1e-11 error.
+    step = 1e-4
+    for idx in entries:
+        plus = [np.array(v, copy=True) for v in data]
+        minus = [np.array(v, copy=True) for v in data]
+        if arg == 0 and idx[0] != idx[1]:  # P stays symmetric: perturb both entries
+            for k in (idx, idx[::-1]):
+                plus[0][(slice(None), *k)] += step
+                minus[0][(slice(None), *k)] -= step
+            analytic = grads[0][(slice(None), *idx)] + grads[0][(slice(None), *idx[::-1])]
+        else:
+            plus[arg][(slice(None), *idx)] += step
+            minus[arg][(slice(None), *idx)] -= step
+            analytic = grads[arg][(slice(None), *idx)]
+        fd = (np.asarray(loss(*plus)) - np.asarray(loss(*minus))) / (2 * step)
+        np.testing.assert_allclose(np.asarray(analytic)[good], fd[good], rtol=1e-5,
+                                   atol=1e-6, err_msg=f"argument {arg} entry {idx}")
+
+
+def test_bad_input_names_argument():
+    P, c, G, h, lo, hi = _instances(0)
+    with pytest.raises(ValueError, match="P"):
+        solve_qp(P[..., :3], c, G, h)
+    with pytest.raises(ValueError, match="h"):
+        solve_qp(P, c, G, h[..., :3])
+    with pytest.raises(ValueError, match="lower"):
+        solve_qp(P, c, G, h, hi, lo)
+    with pytest.raises(ValueError, match="c"):
+        solve_qp(P, np.where(np.ones_like(c, bool), np.nan, c), G, h)
