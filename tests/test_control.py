@@ -379,6 +379,32 @@ def test_whole_arm_avoidance_keeps_links_clear(arm, arm_scenes):
     assert float(arm_scenes["out"][True].clearance[:, 2].min()) > 0.0
 
 
+def test_arm_long_horizon_extreme_gains_stay_finite(arm):
+    """Issue 16, the arm over 5000 steps (float32, the default precision): gamma 1e3 / 1e4,
+    beta 0 / 0.4, spheres around the end-effector path, whole-arm avoidance. Joints, rates
+    and the DMP velocity stay finite, the rates within the joint velocity limits, and the
+    DMP velocity within what those limits allow the end effector (tau sum_j |J_j| qd_max_j,
+    with the lever arms bounded by the arm's reach, 1.5 m)."""
+    rng = np.random.default_rng(18)
+    B, steps = 4, 5000
+    q0 = np.broadcast_to(Q0.astype(np.float32), (B, 1, 7))
+    x0 = np.asarray(arm.kinematics(jnp.asarray(Q0, jnp.float32)).ee_pose[:3, 3])
+    goal = (x0 + rng.uniform(-0.3, 0.3, (B, 3))).astype(np.float32)
+    lam = rng.uniform(0.2, 0.8, (B, 3, 1))
+    centres = x0 + lam * (goal - x0)[:, None] + rng.normal(0, 0.03, (B, 3, 3))
+    obs = obstacles(jaxdmp.sphere(centres.astype(np.float32), np.full((B, 3), 0.04, np.float32)))
+    g = gains(gamma=np.array([1e3, 1e4, 1e3, 1e4], np.float32),
+              beta=np.array([0.0, 0.0, 0.4, 0.4], np.float32))
+    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=np.float32)
+    tr = rollout(dmp, g, scenario(q0, goal[:, None], obs), steps, ARM_DT, arm=arm,
+                 config=ControlConfig(whole_arm=True))
+    q, qd, v = np.asarray(tr.q), np.asarray(tr.qdot), np.asarray(tr.v)
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(v))
+    qd_max = np.asarray(arm.qd_max)
+    assert np.max(np.abs(qd) / qd_max) <= 1.0 + 1e-5
+    assert np.linalg.norm(v, axis=-1).max() <= 1.5 * qd_max.sum()
+
+
 def test_arm_limits_and_singular_start(arm, arm_scenes):
     qd_max = np.asarray(arm.qd_max)
     lo, hi, lim = (np.asarray(v) for v in (arm.q_lower, arm.q_upper, arm.limited))
