@@ -272,11 +272,9 @@ def _sincos_poly(x):
     every finite float32 angle gives sin^2 + cos^2 = 1 (orthonormal poses). The derivative
     rule is the plain (c dx, -s dx): the reduction has derivative 1."""
     f32 = np.float32
-    # The exact reduction is ~50 small kernels: a one-arm FK call (launch-bound) runs it
-    # only when some angle needs it (under vmap the cond becomes a select of both).
-    x = jax.lax.cond(jnp.any(jnp.abs(x) >= f32(_LARGE_ANGLE)),
-                     lambda x: jnp.where(jnp.abs(x) < f32(_LARGE_ANGLE), x, _reduce_large(x)),
-                     lambda x: x, x)
+    # Select, not lax.cond: a cond here added ~20% to an arm rollout gradient's compile
+    # time (95 s vs 77 s, 30 steps, same machine minutes apart).
+    x = jnp.where(jnp.abs(x) < f32(_LARGE_ANGLE), x, _reduce_large(x))
     j = jnp.round(x * f32(2 / np.pi))
     r = x - j * f32(1.5703125)  # pi/2 split in three parts: exact products for |j| < 2^13
     r = r - j * f32(4.837512969970703125e-4)
