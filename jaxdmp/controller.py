@@ -285,7 +285,7 @@ class Controller:
         self._q_shape = (arm.dof,) if self._squeeze else (n_arms, arm.dof)
         self._goal_shape = (3,) if self._squeeze else (n_arms, 3)
         self.dt = None if dt is None else self._valid_dt(dt)
-        # The largest stable dt (`rollout._check_stable`), computed once.
+        # The largest stable dt (`dmp.check_stable`), computed once.
         k, d, tau = (np.asarray(a, np.float64) for a in (dmp.K, dmp.D, dmp.tau))
         self._dt_max = float(np.min(tau)) / max(float(np.max(np.sqrt(np.maximum(k, 0.0)))),
                                                 float(np.max(d)), 1e-300)

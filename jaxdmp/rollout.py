@@ -231,9 +231,6 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
 _rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config"))
 
 
-_check_stable = check_stable  # the stability rule lives with the DMP (`dmp.check_stable`)
-
-
 def _check_gains(g) -> None:
     if not isinstance(g, Gains):
         raise TypeError(f"gains: expected jaxdmp.Gains (see jaxdmp.gains), got "
