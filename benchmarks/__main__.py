@@ -132,8 +132,10 @@ def main(argv=None) -> int:
         try:
             res, text = RUNNERS[name](args.quick, args.out)
             res["wall_s"] = time.perf_counter() - t0
+            res["commit"] = env["commit"]
             res["markdown"] = (f"## {name} ({res['wall_s']:.0f} s, load average after "
-                               f"{timing.load_average()})\n\n{text}\n")
+                               f"{timing.load_average()}, commit {env['commit']})"
+                               f"\n\n{text}\n")
             results["benchmarks"][name] = res
         except Exception as err:  # keep the others running; record what failed
             failed.append(name)
@@ -159,7 +161,8 @@ def _write(results, out):
           f"{env['float_precision']}, XLA_FLAGS='{env['xla_flags']}'; load average at start "
           f"{env['load_average']} (the CPUs are shared: absolute times are noisy, ratios "
           "measured in the same run are the figures to read). Each section has its own "
-          "environment header in results.json.", ""]
+          "environment header in results.json; each heading names the commit it measured "
+          "(sections kept from an earlier `--only` run keep theirs).", ""]
     md += [results["benchmarks"][n]["markdown"] for n in NAMES
            if n in results["benchmarks"] and "markdown" in results["benchmarks"][n]]
     with open(os.path.join(out, "results.json"), "w") as f:

@@ -56,6 +56,7 @@ def environment() -> dict:
         "jax_cpu_async_dispatch": bool(jax.config.values.get("jax_cpu_enable_async_dispatch",
                                                             True)),
         "load_average": load_average(),
+        "commit": commit(),
     }
     try:
         import torch
@@ -65,6 +66,25 @@ def environment() -> dict:
     except ImportError:
         pass
     return info
+
+
+def commit() -> str | None:
+    """The git commit the measured code came from ("+ changes" when the jaxdmp, benchmarks
+    or experiments code differs from it; their results/ aside); None outside a git
+    checkout."""
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "jaxdmp", "benchmarks",
+                                "experiments", ":(exclude)benchmarks/results",
+                                ":(exclude)experiments/results"], cwd=root,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + (" + changes" if dirty else "")
 
 
 def load_average() -> list[float]:

@@ -326,7 +326,8 @@ class ControlKinematics(NamedTuple):
         radius: (..., L) link capsule radii, m.
         point_columns: points on the links (3-tuple of (..., L), m) -> their linear
             Jacobians as columns of (..., L) arrays. Columns that are zero for every point
-            (joints below all of them) may be left out.
+            (joints below all of them) may be left out. `point_columns(points, links)`:
+            K points (3-tuple of (..., K)), point k on link links[k] (a static tuple).
     """
 
     x: tuple
@@ -366,10 +367,15 @@ def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
         jv, jw = kin.link_jacobians[..., :3, :], kin.link_jacobians[..., 3:, :]
         origin = kin.link_poses[..., :3, 3]
         split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
+        def columns(points, links=None):
+            pick = (lambda v: v) if links is None else (  # noqa: E731
+                lambda v: _take_static(v, links, -3 if v.ndim > origin.ndim else -2))
+            return _columns(_shifted_jacobian(pick(jv), pick(jw),
+                                              jnp.stack(points, -1) - pick(origin)))
+
         return ControlKinematics(
             split(kin.ee_pose[..., :3, 3]), _columns(kin.ee_jacobian[..., :3, :]),
-            split(kin.capsules.a), split(kin.capsules.b), kin.capsules.radius,
-            lambda points: _columns(_shifted_jacobian(jv, jw, jnp.stack(points, -1) - origin)))
+            split(kin.capsules.a), split(kin.capsules.b), kin.capsules.radius, columns)
     if comps is None:
         comps = _controller_fk(arm, q, base)
     dtype = comps[0][0][0].dtype
@@ -387,7 +393,9 @@ def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
     radius = jnp.broadcast_to(local.radius, ends[0][0].shape)
     return ControlKinematics(
         x, ee_cols, ends[0], ends[1], radius,
-        lambda points: _point_jacobian_columns(arm.chain, comps, arm.link_frames, points))
+        lambda points, links=None: _point_jacobian_columns(
+            arm.chain, comps, arm.link_frames if links is None
+            else tuple(arm.link_frames[i] for i in links), points))
 
 
 _arm_kinematics_jit = jax.jit(_arm_kinematics)

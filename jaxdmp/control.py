@@ -37,7 +37,7 @@ import numpy as np
 
 from jaxdmp import _checks
 from jaxdmp._fusion import materialize
-from jaxdmp.arm import Arm, _controller_fk, _controller_kinematics
+from jaxdmp.arm import Arm, ControlKinematics, _controller_fk, _controller_kinematics
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
 from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
 from jaxdmp.geometry import (
@@ -46,9 +46,11 @@ from jaxdmp.geometry import (
     _inverse_length_sq,
     _nearest_components,
     _point_axis,
+    _separation_components,
     _sphere_selection,
     _tiny_length,
 )
+from jaxdmp.kinematics import _take_static
 from jaxdmp.monitor import Obstacles
 from jaxdmp.qp import PENALTY
 from jaxdmp.safety import DamperGains, _safe_velocity, distance_rows
@@ -148,7 +150,22 @@ class ControlConfig:
             continuous acceleration. 0 (default) follows the goal itself.
         remat: recompute each step in the backward pass (memory O(steps) carries only).
         qp_iterations: interior-point iterations of the safety layer's QP (`jaxdmp.qp`).
+            8: on 64 held-out scenes x 300 steps, 16, 8 and 6 iterations gave the same
+            contacts, minimum clearance and goals (the exact feasibility scaling of
+            `jaxdmp.safety` keeps a truncated solve inside the dampers).
         joint_weight: w of the safety layer's metric J^T J + w I (`jaxdmp.safety`).
+        self_rows: the safety layer's self-collision dampers: the arm's `self_pairs`
+            nearest to each other this step (static count; 0: none), each a damper on
+            d_dot = -n^T (J_i - J_j) qdot (both links move with the arm's joints).
+            Compile cost (Gen3, 2 cores): 4 rows took a short rollout's forward compile
+            from 8 to 17 s and its gradient's from 67 to ~320 s (the QP's written-out
+            algebra grows with its rows); 0 where the arm cannot fold onto itself and
+            gradients compile often.
+        self_safe: distance the self-collision dampers stop a pair at, m (their influence
+            distance is d_influence - d_safe + self_safe): smaller than `Gains.d_safe`
+            because some non-adjacent Gen3 capsules are never more than 2.7-3 cm apart
+            (base / half_arm_1, and spherical_wrist_1 / bracelet with the vision module;
+            see `jaxdmp.robots`), and the capsules already cover the meshes.
         xi_joint, q_safe, q_influence: the joint position-limit dampers of the safety
             layer (rad/s, rad, rad; `jaxdmp.safety.DamperGains`).
     """
@@ -160,8 +177,10 @@ class ControlConfig:
     other_arms: bool = True
     goal_filter: float = 0.0
     remat: bool = True
-    qp_iterations: int = 16
+    qp_iterations: int = 8
     joint_weight: float = 0.01
+    self_rows: int = 4
+    self_safe: float = 0.005
     xi_joint: float = 1.0
     q_safe: float = 0.02
     q_influence: float = 0.3
@@ -169,6 +188,10 @@ class ControlConfig:
     def __post_init__(self):
         if self.avoidance not in AVOIDANCE:
             raise ValueError(f"avoidance: expected one of {AVOIDANCE}, got {self.avoidance!r}")
+        if self.self_rows < 0:
+            raise ValueError(f"self_rows: must be >= 0, got {self.self_rows}")
+        if not self.self_safe >= 0:
+            raise ValueError(f"self_safe: must be >= 0, got {self.self_safe}")
 
 
 class ArmState(NamedTuple):
@@ -418,6 +441,25 @@ def _arm_prelude(arm: Arm, q, obs: Obstacles, base, config: ControlConfig):
     return comps, _sphere_selection(kin.capsules, caps, mask[..., None, :])
 
 
+def _self_rows(kin: ControlKinematics, pairs, dof: int, k: int):
+    """The k self-collision pairs nearest to each other: distances (..., A, k) and their
+    d_dot = a . qdot rows (..., A, k, dof), a = -n^T (J_i(p_i) - J_j(p_j)) (`distance_rows`),
+    p_i, p_j the witness points, each on its own link's rigid body."""
+    si, sj = (tuple(int(i) for i in v) for v in zip(*pairs))
+    take = lambda comp, idx: tuple(_take_static(v, idx, -1) for v in comp)  # noqa: E731
+    ri, rj = (_take_static(kin.radius, idx, -1) for idx in (si, sj))
+    dist, pi, pj, normal = _separation_components(
+        take(kin.a, si), take(kin.b, si), ri, take(kin.a, sj), take(kin.b, sj), rj)
+    rows = distance_rows(normal, kin.point_columns(pi, si), dof,
+                         other_columns=kin.point_columns(pj, sj))  # (..., A, P, dof)
+    if k >= len(pairs):
+        return dist, rows
+    # The k nearest (a selection by value: no gradient through the choice).
+    _, pick = jax.lax.top_k(-jax.lax.stop_gradient(dist), k)
+    return (jnp.take_along_axis(dist, pick, axis=-1),
+            jnp.take_along_axis(rows, pick[..., None], axis=-2))
+
+
 def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles, base, dt,
              config: ControlConfig, prelude=None, obstacle_velocity=None):
     """One closed-loop step of A arms per scene.
@@ -513,6 +555,18 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             nearest = jnp.take_along_axis(ov, jnp.minimum(index, n_obs - 1)[..., None], -2)
             drift = jnp.where(index < n_obs, sum(normal[i] * nearest[..., i]
                                                  for i in range(3)), 0.0)
+        d_rows, valid_rows = d, valid
+        pairs = tuple(getattr(arm, "self_pairs", ()))
+        if config.self_rows and pairs:
+            d_self, rows_self = _self_rows(kin, pairs, dof, config.self_rows)
+            # The self dampers stop at self_safe: their distances shifted by
+            # d_safe - self_safe (the one damper law, `jaxdmp.safety`).
+            d_self = d_self + (ga.d_safe - jnp.asarray(config.self_safe, dtype))
+            rows = jnp.concatenate([rows, rows_self], axis=-2)
+            d_rows = jnp.concatenate([d, d_self], axis=-1)
+            valid_rows = jnp.concatenate([valid, jnp.ones(d_self.shape, bool)], axis=-1)
+            if drift is not None:
+                drift = jnp.concatenate([drift, jnp.zeros_like(d_self)], axis=-1)
         jac = jnp.stack([jnp.stack(ee[j], axis=-1) if j in ee
                          else jnp.zeros((*state.s.shape, 3), dtype) for j in range(dof)],
                         axis=-1)  # (..., A, 3, dof)
@@ -520,7 +574,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                               *(jnp.asarray(v, dtype) for v in (
                                   config.xi_joint, config.q_safe, config.q_influence)))
         limited_arr = jnp.asarray(arm.limited, bool)
-        qd, _ = _safe_velocity(jnp.stack(qdot, axis=-1), jac, rows, d, valid, state.q,
+        qd, _ = _safe_velocity(jnp.stack(qdot, axis=-1), jac, rows, d_rows, valid_rows,
+                               state.q,
                                lower, upper, limited_arr, qd_max, dampers,
                                config.joint_weight, config.qp_iterations, PENALTY, drift)
         # The box holds the velocity limits and the position-limit dampers: no scaling, no

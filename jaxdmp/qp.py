@@ -16,7 +16,7 @@ iteration count. Why this one:
   iteration factors one n x n matrix P + G^T D G + diag (a 7 x 7 Cholesky), reused by the
   predictor and the corrector.
 The linear algebra is written out over the small axes (Python loops over the static n and
-m, each step one element-wise operation on the whole batch, the batch leading), with
+m, each step one element-wise operation on the whole batch, the batch trailing), with
 fusion barriers (`_once`) on every shared intermediate: batched LAPACK calls
 (jnp.linalg.cholesky + cho_solve of 1024 x 7 x 7) were 5x slower than these columns, and
 without the barriers XLA:CPU copied each Cholesky column into every later consumer (an
@@ -25,9 +25,12 @@ Measured (1024 problems, n = 7, m = 16 + box bounds, float32, one CPU device of 
 loaded 2-core machine, so only the ratio is solid): qpax 0.1.4 (a JAX PDIP, `vmap` of a
 `while_loop`) 353 ms forward, 423 ms gradient (load ~10); this solver, 16 iterations,
 107 ms forward (min of 20; median 232 ms), 180 ms gradient w.r.t. c (load 10-17).
-~100 kernels an iteration: launch-bound, and far above the arm rollout's budget (~1.8 ms a
-step for 1024 arms); fewer iterations, a warm start or solving only the problems with a
-violated damper are the ways left (see issue 18's notes).
+On a quiet machine (m = 9): 16 iterations 48 ms at 1024 problems with the batch trailing
+(72 ms with it leading), 0.38 ms for one problem, 396 ms at 8192: ~3 us per problem and
+iteration, bound by the ~120 kernels' memory traffic (each reads and writes (k, batch)
+arrays), not by their launches. Fewer iterations (the safety layer runs 8: its exact
+feasibility scaling keeps a truncated solve safe) or solving only the problems with a
+violated damper are the ways left.
 
 Infeasibility (a documented relaxation): every row of G x <= h is elastic,
     G x - e <= h,  e >= 0,  with the cost  penalty * sum(e)
@@ -88,12 +91,27 @@ class QPSolution(NamedTuple):
 
 
 # ------------------------------------------------------------------ small linear algebra
-# Arrays keep the batch leading, (..., n) vectors and (..., n, n) matrices; the loops over
-# the static small axes are written out in Python, each step one element-wise operation on
-# the whole batch. Batched LAPACK calls (jnp.linalg.cholesky + cho_solve, 1024 x 7 x 7:
-# 1.44 ms) are 5x slower than these columns (0.26 ms); written out fully on scalar
-# components the iteration compiled for minutes (XLA fuses the whole graph, copying shared
-# producers into every consumer) or, with barriers, ran as ~800 kernels.
+# Inside the solver the small axes lead and the batch trails: vectors (n, ...), matrices
+# (n, n, ...), rows (m, n, ...) (`_to_trailing`). Then every slice of a small axis (a
+# column, a row entry) is a contiguous block of the batch and each written-out step below
+# is one element-wise operation that vectorises over the batch: at 1024 problems an
+# iteration was 1.45x faster than with the batch leading (slices strided by n), at 8192
+# the same. The loops over the static small axes are written out in Python. Batched
+# LAPACK calls (jnp.linalg.cholesky + cho_solve, 1024 x 7 x 7: 1.44 ms) are 5x slower than
+# these columns (0.26 ms), an einsum for P + G^T D G 1.3x slower than the outer products;
+# written out fully on scalar components the iteration compiled for minutes (XLA fuses the
+# whole graph, copying shared producers into every consumer) or, with barriers, ran as
+# ~800 kernels.
+
+
+def _to_trailing(v, k: int):
+    """(..., s_1..s_k) -> (s_1..s_k, ...): the k small trailing axes moved to the front."""
+    return jnp.moveaxis(v, tuple(range(-k, 0)), tuple(range(k)))
+
+
+def _to_leading(v, k: int):
+    """Inverse of `_to_trailing`."""
+    return jnp.moveaxis(v, tuple(range(k)), tuple(range(-k, 0)))
 
 
 def _once(x):
@@ -107,84 +125,89 @@ def _once(x):
 
 
 def _sum(x):
-    """Sum over the last (small) axis written out: a reduce over a small axis is a slow
+    """Sum over the first (small) axis written out: a reduce over a small axis is a slow
     library call on XLA:CPU (DEVELOPERS.md)."""
-    out = x[..., 0]
-    for i in range(1, x.shape[-1]):
-        out = out + x[..., i]
+    out = x[0]
+    for i in range(1, x.shape[0]):
+        out = out + x[i]
     return out
 
 
 def _min(x):
-    """Min over the last (small) axis, written out (see `_sum`)."""
-    out = x[..., 0]
-    for i in range(1, x.shape[-1]):
-        out = jnp.minimum(out, x[..., i])
+    """Min over the first (small) axis, written out (see `_sum`)."""
+    out = x[0]
+    for i in range(1, x.shape[0]):
+        out = jnp.minimum(out, x[i])
     return out
 
 
 def _matvec(A, v):
-    """A v for A (..., r, k), v (..., k): sum over k written out (no small reduce)."""
-    out = A[..., :, 0] * v[..., 0:1]
-    for k in range(1, A.shape[-1]):
-        out = out + A[..., :, k] * v[..., k:k + 1]
+    """A v for A (r, k, ...), v (k, ...): the sum over k written out (no small reduce)."""
+    out = A[:, 0] * v[0]
+    for k in range(1, A.shape[1]):
+        out = out + A[:, k] * v[k]
     return out
 
 
 def _rmatvec(A, v):
-    """A^T v for A (..., r, k), v (..., r)."""
-    out = A[..., 0, :] * v[..., 0:1]
-    for i in range(1, A.shape[-2]):
-        out = out + A[..., i, :] * v[..., i:i + 1]
+    """A^T v for A (r, k, ...), v (r, ...)."""
+    out = A[0] * v[0]
+    for i in range(1, A.shape[0]):
+        out = out + A[i] * v[i]
     return out
 
 
 def _chol(M):
-    """Lower Cholesky factor of symmetric M (..., n, n) by columns, pivots floored
+    """Lower Cholesky factor of symmetric M (n, n, ...) by columns, pivots floored
     (relative to the diagonal) so that a semidefinite M stays finite.
-    Returns (L (..., n, n), 1 / diag(L) (..., n))."""
-    n = M.shape[-1]
+    Returns (L (n, n, ...), 1 / diag(L) (n, ...))."""
+    n = M.shape[0]
     dtype = M.dtype
     eps = float(jnp.finfo(dtype).eps)
     tiny = float(jnp.finfo(dtype).tiny) * 1e6
-    idx = np.arange(n)
+    idx = np.arange(n).reshape((n,) + (1,) * (M.ndim - 2))
     cols, invs = [], []
     for j in range(n):
-        v = M[..., :, j]
+        v = M[:, j]
         for k in range(j):
-            v = v - cols[k] * cols[k][..., j:j + 1]
-        piv = jnp.maximum(v[..., j], eps * jnp.abs(M[..., j, j]) + tiny)
+            v = v - cols[k] * cols[k][j]
+        piv = jnp.maximum(v[j], eps * jnp.abs(M[j, j]) + tiny)
         inv = jax.lax.rsqrt(piv)
-        cols.append(_once(jnp.where(idx >= j, v * inv[..., None], 0.0)))
+        cols.append(_once(jnp.where(idx >= j, v * inv, 0.0)))
         invs.append(inv)
-    return jnp.stack(cols, axis=-1), jnp.stack(invs, axis=-1)
+    return jnp.stack(cols, axis=1), jnp.stack(invs, axis=0)
 
 
 def _chol_solve(L, inv, b):
-    """M^-1 b for `_chol`'s factor of M; b (..., n). Column-oriented substitutions: one
+    """M^-1 b for `_chol`'s factor of M; b (n, ...). Column-oriented substitutions: one
     vector operation per column."""
-    n = b.shape[-1]
+    n = b.shape[0]
     r, ys = b, []
     for j in range(n):  # L y = b
-        yj = r[..., j] * inv[..., j]
+        yj = r[j] * inv[j]
         ys.append(yj)
-        r = _once(r - L[..., :, j] * yj[..., None])
-    r, xs = jnp.stack(ys, axis=-1), [None] * n
+        r = _once(r - L[:, j] * yj)
+    r, xs = jnp.stack(ys, axis=0), [None] * n
     for j in reversed(range(n)):  # L^T x = y; column j of L^T is row j of L
-        xj = r[..., j] * inv[..., j]
+        xj = r[j] * inv[j]
         xs[j] = xj
-        r = _once(r - L[..., j, :] * xj[..., None])
-    return jnp.stack(xs, axis=-1)
+        r = _once(r - L[j] * xj)
+    return jnp.stack(xs, axis=0)
 
 
 def _outer_sum(G, d):
-    """G^T diag(d) G for G (..., m, n), d (..., m): a sum of m outer products."""
+    """G^T diag(d) G for G (m, n, ...), d (m, ...): a sum of m outer products."""
     out = None
-    for k in range(G.shape[-2]):
-        g = G[..., k, :]
-        t = g[..., :, None] * (d[..., k, None, None] * g[..., None, :])
+    for k in range(G.shape[0]):
+        g = G[k]
+        t = g[:, None] * (d[k] * g[None, :])
         out = t if out is None else out + t
     return out
+
+
+def _eye(n, like):
+    """The identity (n, n, 1...) broadcasting against the (n, n, ...) matrix `like`."""
+    return jnp.eye(n, dtype=like.dtype).reshape((n, n) + (1,) * (like.ndim - 2))
 
 
 # ------------------------------------------------------------------ interior point
@@ -192,31 +215,34 @@ def _outer_sum(G, d):
 
 def _prepare(P, c, G, h, lower, upper):
     """Symmetrised P, the bounds' masks and finite values (+-inf: absent; an upper bound
-    below its lower one raised to it)."""
+    below its lower one raised to it). Batch-leading in, batch-trailing out."""
     P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
     hl, hu = jnp.isfinite(lower), jnp.isfinite(upper)
     lb = jnp.where(hl, lower, 0.0)
     ub = jnp.where(hu, upper, 0.0)
     ub = jnp.where(hl & hu, jnp.maximum(ub, lb), ub)
-    return P, c, G, h, lb, ub, hl, hu
+    return (_to_trailing(P, 2), _to_trailing(c, 1), _to_trailing(G, 2), _to_trailing(h, 1),
+            *(_to_trailing(v, 1) for v in (lb, ub, hl, hu)))
 
 
 def _interior_point(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
-    """Mehrotra predictor-corrector on the elastic problem (module docstring); arrays of
-    one batch shape (...). Returns the final iterate (x, w, z, e, y, wu, zu, wl, zl):
-    w = h + e - G x the rows' slacks (..., m), z their multipliers, e the elastic
+    """Mehrotra predictor-corrector on the elastic problem (module docstring); arrays
+    batch-trailing (P (n, n, ...), c (n, ...), G (m, n, ...), h (m, ...), the bounds and
+    their masks (n, ...)). Returns the final iterate (x, w, z, e, y, wu, zu, wl, zl):
+    w = h + e - G x the rows' slacks (m, ...), z their multipliers, e the elastic
     violations, y = penalty - z their multipliers; wu = upper - x, wl = x - lower and zu,
-    zl the bounds' (..., n)."""
-    n, m = c.shape[-1], h.shape[-1]
+    zl the bounds' (n, ...)."""
+    n, m = c.shape[0], h.shape[0]
     dtype = c.dtype
     fl, fu = hl.astype(dtype), hu.astype(dtype)
     rho = jnp.asarray(penalty, dtype)
     eps = float(jnp.finfo(dtype).eps)
     tiny = float(jnp.finfo(dtype).tiny) * 1e6
-    scale = jnp.maximum(1.0, -_min(-jnp.abs(jnp.concatenate([c, h], axis=-1))))
+    scale = jnp.maximum(1.0, -_min(-jnp.abs(jnp.concatenate([c, h], axis=0))))
     mu_floor = eps * scale
-    count = jnp.maximum(2.0 * m + _sum(jnp.concatenate([fl, fu], axis=-1)), 1.0)
-    ridge = eps * (1.0 + jnp.abs(jnp.diagonal(P, axis1=-2, axis2=-1)))
+    count = jnp.maximum(2.0 * m + _sum(jnp.concatenate([fl, fu], axis=0)), 1.0)
+    ridge = eps * (1.0 + jnp.abs(jnp.stack([P[i, i] for i in range(n)])))
+    eye = _eye(n, P)
 
     # Start: x = 0 clipped into the box; every complementary product 1 (e y = 1 with
     # y = penalty - 1, so the dual residual of the elastic rows starts at 0).
@@ -239,12 +265,12 @@ def _interior_point(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
         ru = fu * (x + wu - ub)
         rl = fl * (wl - x + lb)
         cwz, cey, cu, cl = w * z, e * y, wu * zu, wl * zl
-        mu = _once(_sum(jnp.concatenate([cwz, cey, cu, cl], axis=-1)) / count)
+        mu = _once(_sum(jnp.concatenate([cwz, cey, cu, cl], axis=0)) / count)
         # The rows eliminate: dz = D^-1 (G dx + r) with D = e / y + w / z.
         dinv = _once(y * z / (e * z + w * y))
         bu, bl = fu * zu / wu, fl * zl / wl
         M = P + (_outer_sum(G, dinv) if m else 0.0)
-        M = M + jnp.eye(n, dtype=dtype) * (bu + bl + ridge)[..., None, :]
+        M = M + eye * (bu + bl + ridge)[None]
         L, inv = _chol(_once(M))
 
         def direction(r_wz, r_ey, r_u, r_l):
@@ -264,29 +290,29 @@ def _interior_point(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
             return tuple(_once(v) for v in (dx, dw, dz, de, dy, dwu, dzu, dwl, dzl))
 
         def step_length(d):
-            vs = jnp.concatenate(st[1:], axis=-1)
-            dvs = jnp.concatenate(d[1:], axis=-1)
+            vs = jnp.concatenate(st[1:], axis=0)
+            dvs = jnp.concatenate(d[1:], axis=0)
             neg = dvs < 0
             ratio = jnp.where(neg, -vs / jnp.where(neg, dvs, -1.0), 1.0)
             return _once(jnp.minimum(1.0, _min(ratio)))
 
         aff = direction(cwz, cey, cu, cl)
-        a = step_length(aff)[..., None]
+        a = step_length(aff)
         mu_aff = _sum(jnp.concatenate([(w + a * aff[1]) * (z + a * aff[2]),
                                        (e + a * aff[3]) * (y + a * aff[4]),
                                        (wu + a * aff[5]) * (zu + a * aff[6]) * fu,
-                                       (wl + a * aff[7]) * (zl + a * aff[8]) * fl], -1)) / count
+                                       (wl + a * aff[7]) * (zl + a * aff[8]) * fl], 0)) / count
         sigma = jnp.clip(mu_aff / jnp.maximum(mu, tiny), 0.0, 1.0) ** 3
-        t = (sigma * mu)[..., None]
+        t = sigma * mu
         cor = direction(cwz + aff[1] * aff[2] - t, cey + aff[3] * aff[4] - t,
                         cu + fu * (aff[5] * aff[6] - t), cl + fl * (aff[7] * aff[8] - t))
-        alpha = jnp.minimum(1.0, 0.995 * step_length(cor))[..., None]
+        alpha = jnp.minimum(1.0, 0.995 * step_length(cor))
         # A converged problem stops moving: its next Newton systems are ill-conditioned (in
         # float32 a direction can overflow to inf / NaN there), so it keeps its iterate by a
         # select (a zero step length times a NaN direction would still be NaN), as does any
         # problem whose direction is not finite.
-        finite = jnp.isfinite(_sum(jnp.concatenate(cor, axis=-1)))
-        go = ((mu > mu_floor) & finite)[..., None]
+        finite = jnp.isfinite(_sum(jnp.concatenate(cor, axis=0)))
+        go = (mu > mu_floor) & finite
         new = [jnp.where(go, st[0] + alpha * cor[0], st[0])]
         new += [jnp.where(go, jnp.maximum(v + alpha * dv, tiny), v)
                 for v, dv in zip(st[1:], cor[1:])]
@@ -311,15 +337,14 @@ def _qp_fwd(P, c, G, h, lower, upper, iterations, penalty):
     # The objective normalised by its largest curvature (x unchanged, multipliers scaled):
     # the fixed iteration count and the unit starting point then fit any scale of P
     # (P = 0.01 I oscillated between the bounds for 30 iterations unscaled).
-    diag = jnp.diagonal(Pb, axis1=-2, axis2=-1)
+    diag = jnp.stack([Pb[i, i] for i in range(Pb.shape[0])])
     scale = jnp.maximum(-_min(-diag), float(jnp.finfo(Pb.dtype).tiny) * 1e6)
     inv = 1.0 / scale
-    x, w, z, e, y, wu, zu, wl, zl = _interior_point(Pb * inv[..., None, None],
-                                                    cb * inv[..., None], Gb, hb, lb, ub,
+    x, w, z, e, y, wu, zu, wl, zl = _interior_point(Pb * inv, cb * inv, Gb, hb, lb, ub,
                                                     hl, hu, iterations, penalty)
-    z, zl, zu = (v * scale[..., None] for v in (z, zl, zu))
-    y = y * scale[..., None]
-    return (x, z, zl, zu, e), (Pb, Gb, x, w, z, e, y, wu, zu, wl, zl, hl, hu)
+    z, zl, zu, y = (v * scale for v in (z, zl, zu, y))
+    out = tuple(_to_leading(v, 1) for v in (x, z, zl, zu, e))
+    return out, (Pb, Gb, x, w, z, e, y, wu, zu, wl, zl, hl, hu)
 
 
 def _qp_bwd(iterations, penalty, res, cts):
@@ -327,10 +352,11 @@ def _qp_bwd(iterations, penalty, res, cts):
     docstring). K [u; v] = [xbar; 0] with K = [[P, A^T], [A, 0]], A the active rows:
     cbar = -u, hbar_i = v_i, Gbar_i = -(z_i u + v_i x), Pbar = -(u x^T + x u^T) / 2, and
     the active bounds' bars from the residual xbar - P u - A^T v. Bounds that are active
-    fix their variables (eliminated); the active rows by their Schur complement."""
+    fix their variables (eliminated); the active rows by their Schur complement.
+    Batch-trailing like the iterations (`_prepare`)."""
     P, G, x, w, z, e, y, wu, zu, wl, zl, hl, hu = res
-    xbar = cts[0]
-    n, m = x.shape[-1], z.shape[-1]
+    xbar = _to_trailing(cts[0], 1)
+    n, m = x.shape[0], z.shape[0]
     dtype = x.dtype
     eps = float(jnp.finfo(dtype).eps)
     # Active: the multiplier above its slack. An elastic row whose violation e exceeds its
@@ -338,29 +364,30 @@ def _qp_bwd(iterations, penalty, res, cts):
     act_u, act_l = hu & (zu > wu), hl & (zl > wl)
     free = jnp.where(act_u | act_l, 0.0, 1.0).astype(dtype)
     act = jnp.where((z > w) & (y > e), 1.0, 0.0).astype(dtype)
-    Pt = P * free[..., :, None] * free[..., None, :] + jnp.eye(n, dtype=dtype) * (1.0 - free)[
-        ..., None, :]
+    Pt = P * free[:, None] * free[None, :] + _eye(n, P) * (1.0 - free)[None]
     L, inv = _chol(Pt)
     u = _chol_solve(L, inv, xbar * free)
     v = jnp.zeros_like(z)
     if m:
-        Gt = G * act[..., :, None] * free[..., None, :]
-        Y = jnp.stack([_chol_solve(L, inv, Gt[..., i, :]) for i in range(m)], axis=-2)
-        S = None  # Gt Y^T (..., m, m), summed over n
+        Gt = G * act[:, None] * free[None, :]
+        Y = jnp.stack([_chol_solve(L, inv, Gt[i]) for i in range(m)], axis=0)
+        S = None  # Gt Y^T (m, m, ...), summed over n
         for j in range(n):
-            t = Gt[..., :, j, None] * Y[..., None, :, j]
+            t = Gt[:, j][:, None] * Y[:, j][None, :]
             S = t if S is None else S + t
-        ridge = (1e3 * eps) * jnp.maximum(1.0, jnp.max(jnp.abs(
-            jnp.diagonal(S, axis1=-2, axis2=-1)), axis=-1))
-        S = S + jnp.eye(m, dtype=dtype) * (1.0 - act + ridge[..., None] * act)[..., None, :]
+        ridge = (1e3 * eps) * jnp.maximum(1.0, -_min(-jnp.abs(
+            jnp.stack([S[i, i] for i in range(m)]))))
+        S = S + _eye(m, S) * (1.0 - act + ridge * act)[None]
         Ls, invs = _chol(S)
         v = _chol_solve(Ls, invs, _matvec(Gt, u)) * act
         u = u - _rmatvec(Y, v)
     resid = xbar - _matvec(P, u) - (_rmatvec(G, v) if m else 0.0)
     cbar = -u
-    Pbar = -0.5 * (u[..., :, None] * x[..., None, :] + x[..., :, None] * u[..., None, :])
-    Gbar = -(z[..., :, None] * u[..., None, :] + v[..., :, None] * x[..., None, :])
-    return (Pbar, cbar, Gbar, v, jnp.where(act_l, resid, 0.0), jnp.where(act_u, resid, 0.0))
+    Pbar = -0.5 * (u[:, None] * x[None, :] + x[:, None] * u[None, :])
+    Gbar = -(z[:, None] * u[None, :] + v[:, None] * x[None, :])
+    return (_to_leading(Pbar, 2), _to_leading(cbar, 1), _to_leading(Gbar, 2),
+            _to_leading(v, 1), _to_leading(jnp.where(act_l, resid, 0.0), 1),
+            _to_leading(jnp.where(act_u, resid, 0.0), 1))
 
 
 _qp.defvjp(_qp_fwd, _qp_bwd)
@@ -390,8 +417,9 @@ def _tolerance(dtype):
 def _solve_stacked(P, c, G, h, lower, upper, iterations, penalty):
     x, z, zl, zu, _ = _solve(P, c, G, h, lower, upper, iterations, penalty)
     if h.shape[-1]:
-        viol = jnp.maximum(jnp.max(_matvec(jax.lax.stop_gradient(G), jax.lax.stop_gradient(x))
-                                   - h, axis=-1), 0.0)
+        sg = jax.lax.stop_gradient
+        viol = jnp.maximum(jnp.max(jnp.einsum("...mn,...n->...m", sg(G), sg(x)) - h,
+                                   axis=-1), 0.0)
         hs = jnp.max(jnp.abs(h), axis=-1)
     else:
         viol = hs = jnp.zeros(x.shape[:-1], x.dtype)

@@ -18,8 +18,11 @@ d = d_i + (d_i - d_s) the admissible approach speed is already 11 xi). xi is in 
 approach speed allowed at d = d_i.
 
 Inside (d < d_s, even d < 0) the bound demands a positive d_dot = -xi r (move out, never
-deeper), capped at half of what the velocity bounds allow along a
-(0.5 sum_j max(a_j lb_j, a_j ub_j)), so that every row alone stays strictly feasible.
+deeper), and an approaching obstacle (the `drift` of a moving one) a retreat; either demand
+is capped at 90 % of what the velocity bounds allow along a
+(0.9 sum_j max(a_j lb_j, a_j ub_j)), so that every row alone stays strictly feasible. (A cap
+of 50 % let crossing obstacles at 0.15 m/s overtake a retreating arm in 4 of 445 held-out
+one-arm scenes, 90 % in 2, with the same goals reached.)
 Rows that conflict (a link squeezed between two obstacles) make the QP infeasible: the
 solver's elastic relaxation (`jaxdmp.qp`) then returns the least-violating velocity and
 `relaxed` says so; it never returns NaN.
@@ -65,6 +68,7 @@ __all__ = ["DamperGains", "damper_gains", "distance_rows", "safe_velocity"]
 
 BEYOND = 10.0  # curvature of phi beyond the influence distance (module docstring)
 PHI_MAX = 1e3  # phi is capped here: rows far away (or masked) are inert, not huge
+REACH_FRACTION = 0.9  # a row demands at most this fraction of what the box allows along it
 
 
 @jax.tree_util.register_dataclass
@@ -181,9 +185,9 @@ def _safe_velocity(qdot_nom, jac, rows, distance, valid, q, lower, upper, limite
         bound = gj.xi * _phi(r)  # a . qdot >= -bound
         if drift is not None:  # a . qdot + drift >= -xi phi
             bound = bound + jnp.where(ok, drift, 0.0)
-        # What the velocity box allows along a: demand at most half of it (module docstring).
+        # What the velocity box allows along a: demand at most 90 % of it (module docstring).
         reach = jnp.sum(jnp.maximum(rows * lb[..., None, :], rows * ub[..., None, :]), -1)
-        bound = jnp.maximum(bound, -0.5 * reach)
+        bound = jnp.maximum(bound, -REACH_FRACTION * reach)
         G = jnp.where(ok[..., None], -rows, 0.0)
         h = jnp.where(ok, bound, jnp.asarray(PHI_MAX, dtype))
     x, _, _, _, e = _solve(metric, cost, G, h, lb, ub, iterations, penalty)

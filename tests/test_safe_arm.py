@@ -3,9 +3,9 @@
 References: hand-derived guarantees of the velocity dampers (no link below d_s on scenes where
 the end-effector-only controller collides, so the check can fail; a start outside a joint
 limit recovers within qd_max; a start inside an obstacle moves out, never deeper; two arms
-sharing the damper stay apart), brute-force capsule distances (tests/oracles) of the
-rollout's joint trajectories, and central finite differences of a rollout's gradient
-through the QP (float64).
+sharing the damper stay apart; the arm's own non-adjacent links stay apart), brute-force
+capsule distances (tests/oracles) of the rollout's joint trajectories, and central finite
+differences of a rollout's gradient through the QP (float64).
 """
 
 import dataclasses
@@ -25,6 +25,7 @@ DT = 0.01
 STEPS = 150
 D_SAFE = 0.02
 TOL = 2e-4  # m: the kinematic integration's second-order error over a step
+SELF_GOALS = np.array([[0.05, 0.0, 0.2], [-0.1, 0.0, 0.5]])  # inside / behind the arm
 
 
 @pytest.fixture(scope="module")
@@ -77,14 +78,18 @@ def scenes(arm):
     axis = (lb - la) / np.linalg.norm(lb - la)
     side = np.cross(axis, [0.0, 0.0, 1.0])
     side /= np.linalg.norm(side)
-    extra_a = np.zeros((2, o, 3))
-    extra_r = np.zeros((2, o))
-    extra_m = np.zeros((2, o), bool)
+    extra_a = np.zeros((4, o, 3))
+    extra_r = np.zeros((4, o))
+    extra_m = np.zeros((4, o), bool)
     extra_a[1, 0] = 0.5 * (la + lb) + (float(kin.capsules.radius[3]) + 0.01) * side
     extra_r[1, 0], extra_m[1, 0] = 0.03, True
-    start = np.concatenate([start, q_out[None, None], q_nom[None, None]])
+    # 10, 11: no obstacles, goals that fold the arm onto itself (the bracelet into the
+    # shoulder, into half_arm_1): self-collision only.
+    start = np.concatenate([start, q_out[None, None], q_nom[None, None], q_nom[None, None],
+                            q_nom[None, None]])
     goal = np.concatenate([goal, x_nom[None, None] + [[[0.0, 0.1, 0.05]]],
-                           x_nom[None, None] + [[[0.05, -0.1, 0.1]]]])
+                           x_nom[None, None] + [[[0.05, -0.1, 0.1]]],
+                           [[SELF_GOALS[0]]], [[SELF_GOALS[1]]]])
     a = np.concatenate([a, extra_a])
     r = np.concatenate([r, extra_r])
     mask = np.concatenate([mask, extra_m])
@@ -160,6 +165,30 @@ def test_inside_obstacle_moves_out_never_deeper(arm, scenes, runs):
     assert clear[-1] > 0
 
 
+def _brute_self_clearance(arm, q):
+    """Smallest signed distance over the arm's self pairs per step (T,), by the
+    enumeration oracle."""
+    a, b, r = _link_capsules(arm, q)
+    return np.min([oracles.capsule_distances(a[:, i], b[:, i], r[:, i], a[:, j], b[:, j],
+                                             r[:, j]) for i, j in arm.self_pairs], axis=0)
+
+
+def test_self_collision_dampers_keep_the_arm_off_itself(arm, runs):
+    """Goals that fold the Gen3 onto itself (no obstacles): the safety layer's self dampers
+    keep every non-adjacent link pair >= ControlConfig.self_safe - 0.2 mm apart at every
+    step, while the end-effector-only controller drives the bracelet into the shoulder (the
+    check can fail); the reachable goal behind the arm is reached."""
+    self_safe = ControlConfig().self_safe
+    safe_q, ee_q = np.asarray(runs["safe"].q), np.asarray(runs["ee"].q)
+    for i in (10, 11):
+        assert _brute_self_clearance(arm, safe_q[:, i, 0]).min() >= self_safe - TOL
+    assert _brute_self_clearance(arm, ee_q[:, 10, 0]).min() < -0.01
+    # The start is clear of itself (the dampers act from a safe start).
+    assert _brute_self_clearance(arm, np.asarray(GEN3_NOMINAL)[None])[0] > 0.02
+    x = np.asarray(runs["safe"].x)[-1, 11, 0]
+    assert np.linalg.norm(x - SELF_GOALS[1]) < 0.01
+
+
 def test_two_arms_share_the_damper(arm):
     """fig8_10's phase 2: arm B's hand rises across arm A's path. With the safety layer the
     two arms' links never touch (brute force over the link pairs) and stay well apart; each
@@ -201,7 +230,9 @@ def test_rollout_gradient_through_the_qp_central_differences(arm):
     sc = scenario(q0[None], (x0 + [0.0, 0.2, 0.05])[None], obs)
     dmp = jaxdmp.dmp_params()
     base = gains()
-    cfg = ControlConfig(avoidance="safe", remat=False)
+    # No self rows: this scene's arm stays far from itself, and they would quadruple the
+    # gradient's compile time (test_self_rows_gradient checks their derivatives).
+    cfg = ControlConfig(avoidance="safe", remat=False, self_rows=0)
 
     def loss(p):
         g = dataclasses.replace(base, gamma=p[0], xi=p[1], d_safe=p[2])
@@ -217,3 +248,49 @@ def test_rollout_gradient_through_the_qp_central_differences(arm):
     assert np.all(np.isfinite(g))
     assert abs(fd[1]) > 1e-4  # the dampers are active: xi matters
     np.testing.assert_allclose(g, fd, rtol=2e-4, atol=1e-8)
+
+
+def test_self_rows_gradient_central_differences(arm):
+    """The self-collision dampers' distances and rows (`control._self_rows`) w.r.t. q, float64,
+    against central differences, at a folded configuration whose nearest pairs are apart;
+    the rows against finite differences of the pairs' distances along random joint rates
+    (d_dot = a . qdot, by the enumeration oracle)."""
+    from jaxdmp.arm import _controller_kinematics
+    from jaxdmp.control import _self_rows
+
+    q0 = np.asarray(GEN3_NOMINAL) + np.array([0.3, 0.9, -0.4, 1.6, 0.5, 1.2, 0.2])
+    pairs = arm.self_pairs
+    w = np.random.default_rng(3).normal(size=(len(pairs), 8))
+
+    def f(q, k):
+        d, rows = _self_rows(_controller_kinematics(arm, q, None), pairs, 7, k)
+        return d, rows
+
+    def loss(q):
+        d, rows = f(q, len(pairs))
+        return jnp.sum(w[:, 0] * d) + jnp.sum(w[:, 1:] * rows)
+
+    d, rows = (np.asarray(v) for v in jax.jit(f, static_argnums=1)(jnp.asarray(q0), len(pairs)))
+    a, b, r = _link_capsules(arm, q0)
+    ref = np.array([oracles.capsule_distance(a[0, i], b[0, i], r[0, i], a[0, j], b[0, j],
+                                             r[0, j]) for i, j in pairs])
+    np.testing.assert_allclose(d, ref, atol=1e-9)
+    for qdot in np.random.default_rng(4).normal(size=(3, 7)):
+        h = 1e-6
+        ahead = _link_capsules(arm, q0 + h * qdot)
+        behind = _link_capsules(arm, q0 - h * qdot)
+        dd = [(oracles.capsule_distance(*(v[0, i] for v in ahead[:2]), ahead[2][0, i],
+                                        *(v[0, j] for v in ahead[:2]), ahead[2][0, j])
+               - oracles.capsule_distance(*(v[0, i] for v in behind[:2]), behind[2][0, i],
+                                          *(v[0, j] for v in behind[:2]), behind[2][0, j]))
+              / (2 * h) for i, j in pairs]
+        np.testing.assert_allclose(rows @ qdot, dd, atol=1e-6)
+    g = np.asarray(jax.jit(jax.grad(loss))(jnp.asarray(q0)))
+    fd = np.array([(loss(q0 + 1e-6 * e) - loss(q0 - 1e-6 * e)) / 2e-6 for e in np.eye(7)])
+    assert np.all(np.isfinite(g))
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
+    # The k nearest: the smallest distances, with their rows.
+    d4, rows4 = (np.asarray(v) for v in jax.jit(f, static_argnums=1)(jnp.asarray(q0), 4))
+    order = np.argsort(ref)[:4]
+    np.testing.assert_allclose(np.sort(d4), ref[order], atol=1e-9)
+    np.testing.assert_allclose(rows4[np.argsort(d4)], rows[order], atol=1e-12)
