@@ -292,21 +292,30 @@ def mujoco_contacts(jaxdmp, arm, quick: bool, seed: int = 2026) -> dict:
     picks = [i for i in range(4 * n) if int(info.n_obstacles[i]) > 0][:n]
     dmp = jaxdmp.dmp_params(dtype=np.float32)
     rows = []
-    for ctrl in CONTROLLERS:
-        ctl = jaxdmp.Controller(arm, dmp, jaxdmp.gains(dtype=np.float32), capacity=16,
-                                config=jaxdmp.ControlConfig(avoidance=ctrl))
+    # Each controller fed MuJoCo's measured state; the safety layer also fed the servos'
+    # reference (`closed_loop(feedback="reference")`: its dampers bound the commanded
+    # trajectory, which the arm tracks from behind).
+    runs = [(ctrl, "measured") for ctrl in CONTROLLERS] + [("safe", "reference")]
+    ctls = {}
+    for ctrl, feedback in runs:
+        if ctrl not in ctls:
+            ctls[ctrl] = jaxdmp.Controller(arm, dmp, jaxdmp.gains(dtype=np.float32),
+                                           capacity=16,
+                                           config=jaxdmp.ControlConfig(avoidance=ctrl))
+        ctl = ctls[ctrl]
         contact, reached, min_d = [], [], []
         for i in picks:
             s = jm.scene(arm, MJCF, jax.tree.map(lambda v, i=i: v[i], sc.obstacles))
             goal = np.asarray(sc.goal[i, 0])
-            r = jm.closed_loop(s, ctl, ticks, 100.0, q0=np.asarray(sc.start[i, 0]), goal=goal)
+            r = jm.closed_loop(s, ctl, ticks, 100.0, q0=np.asarray(sc.start[i, 0]), goal=goal,
+                               feedback=feedback)
             contact.append(bool(np.any(r.contacts > 0)))
             min_d.append(float(r.report.min_mujoco_distance))
             q = np.asarray(r.q, np.float32)
             ee = np.asarray(arm.kinematics(q).ee_pose[..., :3, 3])
             hold = int(round(HOLD_S * 100.0))
             reached.append(bool((np.linalg.norm(ee[-hold:] - goal, axis=-1) < GOAL_TOL).all()))
-        rows.append({"controller": ctrl, "scenes": len(picks), "ticks": ticks,
+        rows.append({"controller": ctrl, "fed": feedback, "scenes": len(picks), "ticks": ticks,
                      "MuJoCo contact rate": float(np.mean(contact)),
                      "min MuJoCo distance mm": 1e3 * min(min_d),
                      "goal rate": float(np.mean(reached))})

@@ -431,7 +431,7 @@ def _velocity_servos(model, actuators):
 def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
                 goal_velocity=None, servo: bool | str = True, measured_rates: bool = True,
                 obstacle_velocity=None, add_obstacles: bool = True,
-                warmup: bool = True) -> ClosedLoopResult:
+                warmup: bool = True, feedback: str = "measured") -> ClosedLoopResult:
     """Drives the MuJoCo model with a controller at `rate_hz` (free-running, not paced).
 
     Per tick: read MuJoCo's q, qd of the arm; `cmd = controller.step(q, qd, dt=1 /
@@ -457,6 +457,11 @@ def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
         q0: (dof,) start, rad (MuJoCo starts there at rest). goal: (3,) m; goal_velocity:
             (3,) m/s or None.
         measured_rates: pass MuJoCo's qd to the controller (False: q only).
+        feedback: what the controller is fed: "measured" (MuJoCo's q, and qd per
+            `measured_rates`), or "reference" (position servos only): the servos' reference
+            r with qd = None, so the controller runs its own kinematic closed loop, its
+            dampers bound the commanded trajectory, and the arm tracks it (lagging behind it
+            along the path); the anti-windup still keeps r within 2 dt qd_max of MuJoCo's q.
         obstacle_velocity: (O, 3) m/s: the scene's obstacles translate, in MuJoCo and in the
             controller alike.
         add_obstacles: add the scene's obstacles to the controller for the run (removed
@@ -476,6 +481,10 @@ def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
     if mode not in ("position", "target", "velocity"):
         raise ValueError(f"servo: expected True, False, 'position', 'target' or 'velocity', "
                          f"got {servo!r}")
+    if feedback not in ("measured", "reference"):
+        raise ValueError(f"feedback: expected 'measured' or 'reference', got {feedback!r}")
+    if feedback == "reference" and mode != "position":
+        raise ValueError("feedback='reference' needs the position servos (servo=True)")
     if np.any(sc.actuators < 0):
         raise ValueError(f"sc: the model has no actuator on arm joints "
                          f"{np.flatnonzero(sc.actuators < 0).tolist()}")
@@ -519,7 +528,10 @@ def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
         for k in range(steps):
             q, qd = data.qpos[qi].copy(), data.qvel[di].copy()
             t0 = time.perf_counter()
-            cmd = controller.step(q, qd if measured_rates else None, dt=dt)
+            if feedback == "reference":
+                cmd = controller.step(ref, None, dt=dt)
+            else:
+                cmd = controller.step(q, qd if measured_rates else None, dt=dt)
             t1 = time.perf_counter()
             if mode == "position":
                 ref = np.clip(ref + dt * cmd.qdot, q - slack, q + slack)

@@ -188,6 +188,29 @@ def test_closed_loop_servos_track_the_controller(loop):
     assert not np.any(np.asarray(ctl.obstacles.mask))  # the run's obstacles were removed
 
 
+def test_reference_feedback_runs_the_controllers_own_loop(loop):
+    """feedback="reference": the controller is fed the servos' reference, so its commands are
+    those of the same controller stepped on its own targets without MuJoCo (q <- q_target),
+    while MuJoCo's arm tracks them (position servos) and stays contact-free."""
+    arm, ctl, q0, goal, _ = loop
+    far = jaxdmp.sphere(np.array([[-0.4, -0.4, 0.3]]), np.array([0.05]))
+    s = jm.scene(arm, MJCF, far)
+    res = jm.closed_loop(s, ctl, 60, 100.0, q0=q0, goal=goal, feedback="reference")
+    ctl.reset(q0, goal)
+    q, targets = q0, []
+    handle = ctl.add_sphere(np.array([-0.4, -0.4, 0.3]), 0.05)
+    for _ in range(60):
+        q = np.asarray(ctl.step(q, None, dt=0.01).q_target)
+        targets.append(q)
+    ctl.remove(handle)
+    np.testing.assert_allclose(res.q_target, np.asarray(targets), atol=1e-5)
+    assert res.contacts.sum() == 0 and np.max(res.tracking_error) < 0.01
+    with pytest.raises(ValueError, match="feedback"):
+        jm.closed_loop(s, ctl, 5, 100.0, q0=q0, goal=goal, feedback="x")
+    with pytest.raises(ValueError, match="position servos"):
+        jm.closed_loop(s, ctl, 5, 100.0, q0=q0, goal=goal, servo=False, feedback="reference")
+
+
 def test_errors(arm):
     with pytest.raises(ValueError, match="link_bodies"):
         jm.scene(arm, MJCF, None, link_bodies={"bracelet_link": "no_such_body"})
