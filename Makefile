@@ -35,6 +35,7 @@ browser:
 test: $(VENV)/.stamp-all browser
 	$(BIN)/ruff check jaxdmp tests benchmarks experiments
 	$(BIN)/python -m pytest -n 2 tests
+	JAXDMP_TEST_CODEGEN=default $(BIN)/python -m pytest -n 2 -m default_codegen tests
 
 bench: $(VENV)/.stamp-all
 	$(BIN)/python -m benchmarks

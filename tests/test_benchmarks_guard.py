@@ -16,6 +16,9 @@ import pytest
 import jaxdmp
 from benchmarks import geometry, numpy_reference, timing
 
+# Speed is the codegen's: measured on XLA:CPU's default emitters, where users run (conftest).
+pytestmark = pytest.mark.default_codegen
+
 NEAREST_MIN_SPEEDUP = 2.0
 FK_MIN_SPEEDUP = 1.5
 

@@ -263,6 +263,7 @@ def test_moving_goal_and_moving_obstacle_point():
                                atol=1e-12)
 
 
+@pytest.mark.default_codegen
 def test_thousands_of_random_point_scenarios_are_finite():
     """Obstacles on the exact straight line (head-on), at the start, at the goal, overlapping:
     values and gradients (gamma, beta, K) stay finite."""
@@ -380,6 +381,7 @@ def test_whole_arm_avoidance_keeps_links_clear(arm, arm_scenes):
     assert float(arm_scenes["out"][True].clearance[:, 2].min()) > 0.0
 
 
+@pytest.mark.default_codegen
 def test_arm_long_horizon_extreme_gains_stay_finite(arm):
     """Issue 16, the arm over 5000 steps (float32, the default precision): gamma 1e3 / 1e4,
     beta 0 / 0.4, spheres around the end-effector path, whole-arm avoidance. Joints, rates
@@ -406,6 +408,7 @@ def test_arm_long_horizon_extreme_gains_stay_finite(arm):
     assert np.linalg.norm(v, axis=-1).max() <= 1.5 * qd_max.sum()
 
 
+@pytest.mark.default_codegen
 def test_arm_limits_and_singular_start(arm, arm_scenes):
     qd_max = np.asarray(arm.qd_max)
     lo, hi, lim = (np.asarray(v) for v in (arm.q_lower, arm.q_upper, arm.limited))
@@ -436,73 +439,49 @@ def test_gamma_zero_arm_ee_only_ignores_obstacles(arm):
     np.testing.assert_array_equal(a.q, b.q)
 
 
-def test_sphere_fast_path_matches_the_capsule_kernels(arm):
-    """Sphere obstacles (Obstacles.spheres, set by `obstacles`) take the point-segment
-    kernels in the whole-arm step; the same scene with the flag off runs the general
-    capsule kernels (checked against the oracle in test_geometry): same trajectory, same
-    gradient with respect to the obstacles' centres."""
+def test_sphere_fast_path_and_remat_split_match_the_plain_capsule_scan(arm):
+    """Three ways to run one whole-arm rollout agree, trajectory and gradients with respect to
+    the gains and the obstacles' centres (float64):
+    - sphere obstacles (`Obstacles.spheres`, set by `obstacles`): the point-segment kernels,
+      with remat (the default: FK and the nearest-sphere selection outside the recomputed part
+      of each step, `control._arm_prelude`);
+    - the same spheres as general capsules: the capsule kernels (checked against the oracle in
+      test_geometry), with remat;
+    - capsules without remat: the scan differentiates the plain step.
+    Three gradient compilations cover both equivalences (was six in two tests)."""
     rng = np.random.default_rng(5)
     q0 = (Q0 + rng.normal(0, 0.1, (3, 1, 7)))
     x0 = np.asarray(arm.kinematics(jnp.asarray(q0)).ee_pose[..., :3, 3])
     centres = x0[:, :, None, :] + rng.uniform(-0.25, 0.25, (3, 1, 4, 3))
     obs = obstacles(jaxdmp.sphere(centres[:, 0], np.full((3, 4), 0.05)))
     assert obs.spheres
-    general = dataclasses.replace(obs, spheres=False)
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
-    cfg = ControlConfig(avoidance="push")
 
-    def run(o):
-        return _rollout(arm, dmp, gains(), scenario(q0, x0 + 0.1, o), 12, ARM_DT, cfg, None,
-                        None)
+    def loss(theta, c, spheres, remat):
+        o = dataclasses.replace(obs, spheres=spheres,
+                                capsules=jaxdmp.Capsule(c, c, obs.capsules.radius))
+        g = dataclasses.replace(gains(), gamma=theta[0], beta=theta[1])
+        tr = _rollout(arm, dmp, g, scenario(q0, x0 + 0.1, o), 12, ARM_DT,
+                      ControlConfig(avoidance="push", remat=remat), None, None)
+        return (jnp.sum(tr.x[-1] ** 2) + jnp.sum(tr.q[-1] ** 2)
+                + jnp.sum(jax.nn.softplus(-tr.clearance / 0.01))), tr
 
-    fast, slow = jax.jit(run)(obs), jax.jit(run)(general)
-    for f in ("q", "x", "clearance", "field"):
-        np.testing.assert_allclose(getattr(fast, f), getattr(slow, f), atol=1e-10, err_msg=f)
-
-    def loss(c, o):
-        moved = dataclasses.replace(o, capsules=jaxdmp.Capsule(c, c, o.capsules.radius))
-        tr = run(moved)
-        return jnp.sum(tr.q[-1] ** 2) + jnp.sum(tr.clearance)
-
-    c = jnp.asarray(obs.capsules.a)
-    g_fast = jax.jit(jax.grad(lambda c: loss(c, obs)))(c)
-    g_slow = jax.jit(jax.grad(lambda c: loss(c, general)))(c)
-    assert np.all(np.isfinite(g_fast)) and float(np.abs(g_fast).max()) > 0
-    np.testing.assert_allclose(g_fast, g_slow, rtol=1e-7, atol=1e-10)
-
-
-def test_remat_split_matches_the_plain_scan(arm):
-    """With remat (the default), the rollout keeps the FK and the nearest-sphere selection
-    outside the recomputed part of each step (`control._arm_prelude`); without remat the
-    scan differentiates the plain step. Same trajectory, same gradients with respect to the
-    gains and the obstacles' centres, for sphere and capsule obstacles (float64)."""
-    rng = np.random.default_rng(8)
-    q0 = (Q0 + rng.normal(0, 0.1, (2, 1, 7)))
-    x0 = np.asarray(arm.kinematics(jnp.asarray(q0)).ee_pose[..., :3, 3])
-    centres = x0[:, :, None, :] + rng.uniform(-0.2, 0.2, (2, 1, 3, 3))
-    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
-    for spheres in (True, False):
-        obs = dataclasses.replace(
-            obstacles(jaxdmp.sphere(centres[:, 0], np.full((2, 3), 0.06))), spheres=spheres)
-
-        def loss(theta, c, remat, obs=obs):
-            g = dataclasses.replace(gains(), gamma=theta[0], beta=theta[1])
-            o = dataclasses.replace(obs, capsules=jaxdmp.Capsule(c, c, obs.capsules.radius))
-            tr = _rollout(arm, dmp, g, scenario(q0, x0 + 0.1, o), 10, ARM_DT,
-                          ControlConfig(avoidance="push", remat=remat), None, None)
-            return jnp.sum(tr.x[-1] ** 2) + jnp.sum(jax.nn.softplus(-tr.clearance / 0.01)), tr
-
-        args = (jnp.asarray([35.0, 6.0]), jnp.asarray(obs.capsules.a))
-        (v1, t1), g1 = jax.jit(jax.value_and_grad(lambda *a: loss(*a, True), argnums=(0, 1),
-                                                  has_aux=True))(*args)
-        (v2, t2), g2 = jax.jit(jax.value_and_grad(lambda *a: loss(*a, False), argnums=(0, 1),
-                                                  has_aux=True))(*args)
+    args = (jnp.asarray([35.0, 6.0]), jnp.asarray(obs.capsules.a))
+    runs = {key: jax.jit(jax.value_and_grad(
+        lambda t, c, key=key: loss(t, c, *key), argnums=(0, 1), has_aux=True))(*args)
+        for key in ((True, True), (False, True), (False, False))}
+    # (spheres, remat) vs (capsules, remat): the kernels; (capsules, remat) vs (capsules, plain).
+    for (ref, other, atol, rtol) in (((True, True), (False, True), 1e-10, 1e-7),
+                                     ((False, True), (False, False), 1e-12, 1e-9)):
+        (v1, t1), g1 = runs[ref]
+        (v2, t2), g2 = runs[other]
         for f in ("q", "x", "clearance", "field"):
-            np.testing.assert_allclose(getattr(t1, f), getattr(t2, f), atol=1e-12, err_msg=f)
-        np.testing.assert_allclose(v1, v2, rtol=1e-12)
+            np.testing.assert_allclose(getattr(t1, f), getattr(t2, f), atol=atol,
+                                       err_msg=f"{f} {ref} {other}")
+        np.testing.assert_allclose(v1, v2, rtol=rtol)
         for a, b in zip(g1, g2):
             assert np.all(np.isfinite(a)) and float(np.abs(a).max()) > 0
-            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(a, b, rtol=rtol, atol=atol)
 
 
 def test_bad_rollout_input(arm):

@@ -100,6 +100,7 @@ def test_forcing_matches_numpy():
         np.testing.assert_allclose(got[b], ref, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.default_codegen
 def test_no_nan_at_s_zero_underflowing_basis_and_zero_velocity():
     rng = np.random.default_rng(1)
     p = dmp_params(dim=2, n_basis=5, weights=rng.normal(size=(2, 5)))

@@ -226,6 +226,7 @@ CORNERS = {
 }
 
 
+@pytest.mark.default_codegen
 @pytest.mark.parametrize("name", sorted(CORNERS))
 def test_corners_are_zero_with_finite_gradients(name):
     x, v, obs = CORNERS[name]

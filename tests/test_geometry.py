@@ -162,6 +162,7 @@ def degenerate_families(rng=RNG):
     return fam
 
 
+@pytest.mark.default_codegen
 @pytest.mark.parametrize("name", list(degenerate_families().keys()))
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_degenerate_families(name, dtype):
@@ -383,6 +384,7 @@ def sphere_corner_scenes():
     return a, b, np.full(8, 0.05), c, np.full(8, 0.1)
 
 
+@pytest.mark.default_codegen
 def test_sphere_kernel_matches_capsule_kernel_at_corners():
     """The sphere path gives the general kernel's values, witnesses, fallback normals and
     gradients on every corner (the general kernel is checked against the oracle above)."""
@@ -500,6 +502,7 @@ def corner_cases():
     }
 
 
+@pytest.mark.default_codegen
 @pytest.mark.parametrize("name", list(corner_cases().keys()))
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_gradients_finite_at_corners(name, dtype):

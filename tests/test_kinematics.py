@@ -301,9 +301,10 @@ def test_tree_chain_and_prismatic_joint():
     # The FK's derivative rule (joint twists) against finite differences, forward and reverse
     # mode, second order too, in q and in a base pose.
     base = trans([0.3, -0.1, 0.2]) @ rx(0.3) @ rz(-0.5)
-    check_grads(lambda x, b: kin._fk(tree, x, b), (jnp.asarray(q),
+    # jitted: one compilation per derivative order and mode (eager runs one dispatch per op).
+    check_grads(jax.jit(lambda x, b: kin._fk(tree, x, b)), (jnp.asarray(q),
                               jnp.asarray(base)), order=2, modes=("fwd", "rev"), eps=1e-5)
-    check_grads(lambda x: kin._fk(tree, x, None), (jnp.asarray(q),), order=2,
+    check_grads(jax.jit(lambda x: kin._fk(tree, x, None)), (jnp.asarray(q),), order=2,
                               modes=("fwd", "rev"), eps=1e-5)
     # A chain passed into jit (traced arrays) differentiates in q alike; in the chain's own
     # arrays it is refused rather than silently zero.
@@ -331,8 +332,9 @@ def test_fk_components_and_their_derivatives(chain):
         out = kin._fk(chain, x, b, components=True)
         return jnp.stack([v for f in out for row in f for v in row], -1)
 
-    check_grads(lambda x: flat(x, None), (q[0],), order=2, modes=("fwd", "rev"), eps=1e-5)
-    check_grads(flat, (q[0], base), order=1, modes=("fwd", "rev"), eps=1e-5)
+    check_grads(jax.jit(lambda x: flat(x, None)), (q[0],), order=2, modes=("fwd", "rev"),
+                eps=1e-5)
+    check_grads(jax.jit(flat), (q[0], base), order=1, modes=("fwd", "rev"), eps=1e-5)
     # Point Jacobians from components, as the controller builds them, against jacfwd.
     frames = (3, 5, 8)
     local = jnp.asarray([[0.01, -0.02, 0.03], [0.0, 0.05, -0.01], [0.02, 0.0, 0.1]])
@@ -417,4 +419,5 @@ def test_component_fk_scan_and_tree_paths_against_hand_built_poses():
             return jnp.stack([v for f in kin._fk(chain, x, jnp.asarray(base), components=True)
                               for row in f for v in row], -1)
 
-        check_grads(flat, (jnp.asarray(qs[0]),), order=2, modes=("fwd", "rev"), eps=1e-5)
+        check_grads(jax.jit(flat), (jnp.asarray(qs[0]),), order=2, modes=("fwd", "rev"),
+                    eps=1e-5)

@@ -84,6 +84,7 @@ def test_against_quadprog_many_active(seed):
     assert not np.asarray(sol.relaxed).any()
 
 
+@pytest.mark.default_codegen
 def test_degenerate_rows_and_bounds_only():
     P, c, G, h, lo, hi = _instances(3)
     G, h = G.copy(), h.copy()
@@ -115,6 +116,7 @@ def test_degenerate_rows_and_bounds_only():
         P[:1], c[:1], np.zeros((1, 0, N)), np.zeros((1, 0)), lo[:1], hi[:1]), atol=1e-6)
 
 
+@pytest.mark.default_codegen
 def test_infeasible_is_relaxed_finite():
     """Hand-derived: min 1/2 |x|^2 s.t. x_0 <= -1 and x_0 >= 1 (both rows, every other row
     harmless). Elastic: 1/2 x_0^2 + penalty (max(0, x_0 + 1) + max(0, 1 - x_0)) is
@@ -210,6 +212,7 @@ def test_bad_input_names_argument():
         solve_qp(P, np.where(np.ones_like(c, bool), np.nan, c), G, h)
 
 
+@pytest.mark.default_codegen
 def test_float32_converged_problems_stay_finite():
     """4096 float32 problems shaped like the safety layer's (metric J^T J + 0.01 I, a few
     rows near the nominal, velocity bounds), run far past convergence (40 iterations): the

@@ -286,7 +286,8 @@ def test_self_rows_gradient_central_differences(arm):
               / (2 * h) for i, j in pairs]
         np.testing.assert_allclose(rows @ qdot, dd, atol=1e-6)
     g = np.asarray(jax.jit(jax.grad(loss))(jnp.asarray(q0)))
-    fd = np.array([(loss(q0 + 1e-6 * e) - loss(q0 - 1e-6 * e)) / 2e-6 for e in np.eye(7)])
+    lj = jax.jit(loss)  # one compilation for the 14 evaluations (eager: one dispatch per op)
+    fd = np.array([(lj(q0 + 1e-6 * e) - lj(q0 - 1e-6 * e)) / 2e-6 for e in np.eye(7)])
     assert np.all(np.isfinite(g))
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
     # The k nearest: the smallest distances, with their rows.

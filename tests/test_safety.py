@@ -215,6 +215,7 @@ def test_rollout_gradients_central_differences():
                                        atol=1e-7, err_msg=f"argument {k} {idx}")
 
 
+@pytest.mark.default_codegen
 def test_degenerate_rows_no_nan():
     """Zero rows (a zero Jacobian; coincident witness points give no direction), parallel
     duplicates, d exactly d_s, d < 0 with a zero row (cannot move out: the demand is capped
