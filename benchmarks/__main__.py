@@ -2,7 +2,7 @@
 
     python -m benchmarks [--quick] [--out DIR] [--only NAME ...]
 
-Runs geometry, fk, table1, controller, rollouts, scaling, mujoco_loop and avoidance (or the
+Runs geometry, fk, table1, controller, rollouts, codegen, scaling, mujoco_loop and avoidance (or the
 ones named with --only), in this order, in this process (table1, controller and mujoco_loop start
 subprocesses of their own for process settings),
 and writes into DIR (default benchmarks/results/):
@@ -23,8 +23,8 @@ import sys
 import time
 import traceback
 
-NAMES = ("geometry", "fk", "table1", "controller", "rollouts", "scaling", "mujoco_loop",
-         "avoidance")
+NAMES = ("geometry", "fk", "table1", "controller", "rollouts", "codegen", "scaling",
+         "mujoco_loop", "avoidance")
 
 
 def _geometry(quick, out):
@@ -75,6 +75,13 @@ def _rollouts(quick, out):
     return res, rollouts.markdown(res)
 
 
+def _codegen(quick, out):
+    from benchmarks import codegen
+
+    res = codegen.main(quick=quick)
+    return res, codegen.markdown(res)
+
+
 def _scaling(quick, out):
     from benchmarks import scaling
 
@@ -97,8 +104,8 @@ def _avoidance(quick, out):
 
 
 RUNNERS = {"geometry": _geometry, "fk": _fk, "table1": _table1, "controller": _controller,
-           "rollouts": _rollouts, "scaling": _scaling, "mujoco_loop": _mujoco_loop,
-           "avoidance": _avoidance}
+           "rollouts": _rollouts, "codegen": _codegen, "scaling": _scaling,
+           "mujoco_loop": _mujoco_loop, "avoidance": _avoidance}
 
 
 def main(argv=None) -> int:

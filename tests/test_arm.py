@@ -146,9 +146,10 @@ def dense(cols, shape):
 
 def test_controller_point_jacobians_match_autodiff(gen3, functional):
     """The controller's point Jacobians (columns from the joint axes for an Arm, from
-    shifted link Jacobians for a FunctionalArm) against jacfwd of the points fixed on their
-    links; its component kinematics (tool point, EE Jacobian columns, capsules; with a tool
-    offset, and with the arm traced under jit) against the arm's stacked kinematics.
+    shifted link Jacobians for a FunctionalArm; all links or chosen ones) against jacfwd of
+    the points fixed on their links; its component kinematics (tool point, EE Jacobian
+    columns, capsules; with a tool offset, and with the arm traced under jit) against the
+    arm's stacked kinematics.
     Columns left out must be zero in the reference."""
     q = jnp.asarray(random_q(2, seed=5))
     base = np.eye(4)
@@ -179,6 +180,13 @@ def test_controller_point_jacobians_match_autodiff(gen3, functional):
         comps = tuple(points[..., i] for i in range(3))  # component form, as the step uses
         cols = ck.point_columns(comps)
         np.testing.assert_allclose(dense(cols, expected.shape), expected, atol=1e-12)
+        # Points on chosen links (`links=`, as the self-collision rows use it): repeated,
+        # out of order, point k on link links[k].
+        links = (5, 1, 1, 3, 0, 6)
+        picked = tuple(c[..., np.asarray(links)] for c in comps)
+        want = expected[:, np.asarray(links)]
+        np.testing.assert_allclose(dense(ck.point_columns(picked, links), want.shape), want,
+                                   atol=1e-12, err_msg=f"links= {type(model).__name__}")
 
 
 def test_functional_arm_matches_arm(gen3, functional):
