@@ -15,21 +15,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
-import time
 
 import numpy as np
 
 OPTIONS = {"default (fusion emitters)": None,
            "legacy emitters": {"xla_cpu_use_fusion_emitters": False}}
-
-
-def _compile(fn, opts, *args):
-    import jax
-
-    jitted = jax.jit(fn, compiler_options=opts) if opts else jax.jit(fn)
-    t0 = time.perf_counter()
-    compiled = jitted.lower(*args).compile()
-    return compiled, time.perf_counter() - t0
 
 
 def main(quick: bool = False) -> dict:
@@ -82,7 +72,8 @@ def main(quick: bool = False) -> dict:
     for name, (fn, args) in work.items():
         compiled, compile_s = {}, {}
         for opt, flags in OPTIONS.items():
-            compiled[opt], compile_s[opt] = _compile(fn, flags, *args)
+            jitted = jax.jit(fn, compiler_options=flags) if flags else jax.jit(fn)
+            compiled[opt], compile_s[opt] = timing.aot_compile(jitted, *args)
         single = name.startswith("one arm")
         calls = {opt: (lambda c=c, a=args: jax.block_until_ready(c(*a)))
                  for opt, c in compiled.items()}

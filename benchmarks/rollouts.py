@@ -76,12 +76,6 @@ def point_scene(jaxdmp, n, n_obs, seed=0):
     return jaxdmp.scenario(x0, goal, obs), c
 
 
-def _aot(jitted, *args, **kwargs):
-    t0 = time.perf_counter()
-    compiled = jitted.lower(*args, **kwargs).compile()
-    return compiled, time.perf_counter() - t0
-
-
 def _run(call, repeats, max_time=120.0):
     """Wall times of `call()` (no warm-up: AOT-compiled), up to `repeats` runs within
     `max_time` s (at least one)."""
@@ -130,9 +124,11 @@ def arm_rollouts(n_arms, steps, n_obs, quick):
         hit = jnp.mean(jax.nn.softplus((0.02 - tr.clearance) / 0.01) * 0.01)
         return reach + hit
 
-    fwd, fwd_compile = _aot(jax.jit(forward), gains, sc)
+    from benchmarks import timing
+
+    fwd, fwd_compile = timing.aot_compile(jax.jit(forward), gains, sc)
     grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
-    grd, grad_compile = _aot(grad, gains.gamma, gains.beta, sc)
+    grd, grad_compile = timing.aot_compile(grad, gains.gamma, gains.beta, sc)
     # Forward and gradient runs interleaved, so that both see the same machine speed (the
     # shared machine's speed swings between minutes): the ratio is min over min.
     tf, tg = [], []
@@ -234,7 +230,8 @@ def point_rollouts(n_points, steps, n_obs, quick):
         if n > 1:
             sc = _split_over_devices(sc, n)
         cfg = jaxdmp.ControlConfig()
-        comp, compile_s = _aot(_rollout_jit, None, dmp, g, sc, steps, dt, cfg, None, None)
+        comp, compile_s = timing.aot_compile(_rollout_jit, None, dmp, g, sc, steps, dt, cfg,
+                                             None, None)
         t = _run(lambda comp=comp, sc=sc: comp(None, dmp, g, sc, dt, None, None),
                  5 if n > 1 else 20, 60.0)
         best = float(np.min(t))

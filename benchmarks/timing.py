@@ -25,6 +25,13 @@ def compile_and_time(fn, *args, repeats: int = 20, min_time: float = 0.2):
     return {"compile_s": max(first - med, 0.0), "median_s": med, "min_s": float(np.min(times))}
 
 
+def aot_compile(jitted, *args, **kwargs):
+    """Lowers and compiles a jitted function ahead of time: (compiled, compile seconds)."""
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*args, **kwargs).compile()
+    return compiled, time.perf_counter() - t0
+
+
 def timed_calls(call, repeats: int = 20, min_time: float = 0.2):
     """Wall times of `call()` (after one warm-up call), at least `repeats` and `min_time` s."""
     call()
