@@ -1,6 +1,6 @@
 """Where a rollout step's time goes: XLA:CPU kernel times attributed to source lines.
 
-    python -m benchmarks.profile arm|point [--grad] [--steps N] [--top K]
+    python -m benchmarks.profile arm|point [--grad] [--steps N] [--top K] [--avoidance A]
 
 Runs one profiled call of a compiled rollout (1024 Gen3 arms x 16 spheres, whole-arm; or
 8192 point DMPs x 16 spheres), reads the kernel times from JAX's profiler trace, and
@@ -27,7 +27,7 @@ import sys
 import tempfile
 
 
-def _compiled(kind: str, grad: bool, steps: int):
+def _compiled(kind: str, grad: bool, steps: int, avoidance: str = "safe"):
     import jax
     import jax.numpy as jnp
 
@@ -38,7 +38,8 @@ def _compiled(kind: str, grad: bool, steps: int):
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
     if kind == "arm":
         arm, sc, _ = arm_scene(jaxdmp, 1024, 16)
-        gains, dt, cfg = jaxdmp.gains(dtype=jnp.float32), 0.01, jaxdmp.ControlConfig()
+        gains, dt = jaxdmp.gains(dtype=jnp.float32), 0.01
+        cfg = jaxdmp.ControlConfig(avoidance=avoidance)
     else:
         arm, (sc, _) = None, point_scene(jaxdmp, 8192, 16)
         gains = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, dtype=jnp.float32)
@@ -94,12 +95,14 @@ def main(argv=None) -> int:
     p.add_argument("--grad", action="store_true", help="profile the gradient, not the forward")
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--top", type=int, default=25)
+    p.add_argument("--avoidance", choices=("safe", "push", "ee"), default="safe",
+                   help="the arm's controller (ControlConfig.avoidance)")
     a = p.parse_args(argv)
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + " --xla_cpu_enable_xprof_traceme=true").strip()
     import jax
 
-    compiled, args = _compiled(a.kind, a.grad, a.steps)
+    compiled, args = _compiled(a.kind, a.grad, a.steps, a.avoidance)
     jax.block_until_ready(compiled(*args))  # warm
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d, create_perfetto_trace=True):

@@ -450,6 +450,10 @@ def _self_rows(kin: ControlKinematics, pairs, dof: int, k: int):
     ri, rj = (_take_static(kin.radius, idx, -1) for idx in (si, sj))
     dist, pi, pj, normal = _separation_components(
         take(kin.a, si), take(kin.b, si), ri, take(kin.a, sj), take(kin.b, sj), rj)
+    # Computed once: else XLA:CPU fuses the whole pair kernel into the rows' assembly and
+    # re-runs it for every (row, joint) entry (29 of 84 ms of a 1024-arm safe step).
+    dist, normal = materialize(dist), tuple(materialize(v) for v in normal)
+    pi, pj = (tuple(materialize(v) for v in p) for p in (pi, pj))
     rows = distance_rows(normal, kin.point_columns(pi, si), dof,
                          other_columns=kin.point_columns(pj, sj))  # (..., A, P, dof)
     if k >= len(pairs):

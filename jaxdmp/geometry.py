@@ -352,11 +352,16 @@ def _separation_components(p1, q1, r1, p2, q2, r2):
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
     s, t, diff, amp_sq = _segment_params(p1, d1, p2, d2, tiny_sq)
+    # (s, t) computed once: else XLA:CPU re-runs the whole parameter search in the fusion of
+    # each of the ten outputs (a 1024-arm safe step spent ~4 ms on 21 self pairs).
+    s, t, amp_sq = materialize(s), materialize(t), materialize(amp_sq)
+    diff = tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
     # Below its noise floor the gap has no direction: use the deterministic fallback (for an
     # interior solution it is d1 x d2, the true common normal up to sign).
     eps = jnp.finfo(dtype).eps
     floor_sq = jnp.maximum((64.0 * eps * _magnitude(p1, d1, p2, d2)) ** 2 * amp_sq, tiny_sq)
     normal, _ = _unit_or(diff, _fallback_normal(d1, d2, tiny_sq), floor_sq)
+    normal = tuple(materialize(v) for v in normal)  # read by seven outputs
 
     # Distance by the envelope theorem: stopped (s, t) and a stopped unit normal give the exact
     # gradient wherever the distance is differentiable, and a finite subgradient elsewhere.

@@ -28,9 +28,12 @@ loaded 2-core machine, so only the ratio is solid): qpax 0.1.4 (a JAX PDIP, `vma
 On a quiet machine (m = 9): 16 iterations 48 ms at 1024 problems with the batch trailing
 (72 ms with it leading), 0.38 ms for one problem, 396 ms at 8192: ~3 us per problem and
 iteration, bound by the ~120 kernels' memory traffic (each reads and writes (k, batch)
-arrays), not by their launches. Fewer iterations (the safety layer runs 8: its exact
-feasibility scaling keeps a truncated solve safe) or solving only the problems with a
-violated damper are the ways left.
+arrays), not by their launches. Hence two economies: the safety layer runs 8 iterations
+(its exact feasibility scaling keeps a truncated solve safe), and only the problems that
+need a solve get one: where the unconstrained minimiser -P^-1 c satisfies every row and
+bound it is the exact solution (one Cholesky), and the others are gathered into chunks of
+ceil(N / 4) and iterated chunk by chunk (`_solve_where_needed`; none when all are
+feasible, so one arm far from obstacles skips the iterations altogether).
 
 Infeasibility (a documented relaxation): every row of G x <= h is elastic,
     G x - e <= h,  e >= 0,  with the cost  penalty * sum(e)
@@ -66,6 +69,7 @@ from jaxdmp import _checks
 __all__ = ["QPSolution", "solve_qp"]
 
 ITERATIONS = 16
+CHUNKS = 4  # the problems that need a solve are solved in chunks of ceil(N / CHUNKS)
 PENALTY = 1e4
 
 
@@ -312,7 +316,9 @@ def _interior_point(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
         # select (a zero step length times a NaN direction would still be NaN), as does any
         # problem whose direction is not finite.
         finite = jnp.isfinite(_sum(jnp.concatenate(cor, axis=0)))
-        go = (mu > mu_floor) & finite
+        # One flag per problem, computed once: else every element of every update below
+        # re-sums the whole direction (22 of 55 ms of a 1024-arm safe step).
+        go = _once(jnp.where((mu > mu_floor) & finite, 1.0, 0.0)) > 0.5
         new = [jnp.where(go, st[0] + alpha * cor[0], st[0])]
         new += [jnp.where(go, jnp.maximum(v + alpha * dv, tiny), v)
                 for v, dv in zip(st[1:], cor[1:])]
@@ -322,6 +328,67 @@ def _interior_point(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
         return tuple(new)
 
     return jax.lax.fori_loop(0, iterations, body, state)
+
+
+def _unconstrained(P, c, G, h, lb, ub, hl, hu, penalty):
+    """The unconstrained minimiser -P^-1 c of each problem as an iterate of
+    `_interior_point` (multipliers 0, slacks at their values, no elastic violation), and
+    whether it satisfies every row and bound: there it is the exact solution (P is positive
+    definite), with no active set. Arrays batch-trailing, flattened to (..., N)."""
+    n = c.shape[0]
+    dtype = c.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    ridge = eps * (1.0 + jnp.abs(jnp.stack([P[i, i] for i in range(n)])))
+    L, inv = _chol(P + _eye(n, P) * ridge[None])
+    x = -_chol_solve(L, inv, c)
+    gx = _matvec(G, x) if h.shape[0] else jnp.zeros_like(h)
+    ok = jnp.all(gx <= h, axis=0) & jnp.all((~hl | (x >= lb)) & (~hu | (x <= ub)), axis=0)
+    zero_m, zero_n = jnp.zeros_like(h), jnp.zeros_like(c)
+    state = (x, h - gx, zero_m, zero_m, zero_m + jnp.asarray(penalty, dtype),
+             jnp.where(hu, ub - x, 1.0), zero_n, jnp.where(hl, x - lb, 1.0), zero_n)
+    return state, ok
+
+
+def _flat(v, k: int, n: int):
+    """(s_1..s_k, ...) -> (s_1..s_k, n): the batch axes flattened."""
+    return v.reshape(v.shape[:k] + (n,))
+
+
+def _where_needed(fn, need, inputs, init):
+    """`init` with `fn` applied on the lanes (last axis, N) where `need` (N,) holds: those
+    lanes are gathered into chunks of ceil(N / CHUNKS), `fn(*inputs' chunk)` returns the
+    chunk of every `init` array, scattered back; a `while_loop` runs as many chunks as there
+    are needed lanes (static shapes; none when no lane needs it)."""
+    n = need.shape[0]
+    size = -(-n // CHUNKS)
+    count = jnp.sum(need)
+    lanes_all = jnp.nonzero(need, size=size * CHUNKS, fill_value=n)[0]
+
+    def body(carry):
+        i, out = carry
+        lanes = jax.lax.dynamic_slice(lanes_all, (i * size,), (size,))
+        take = jnp.minimum(lanes, n - 1)
+        res = fn(*(jnp.take(v, take, axis=-1) for v in inputs))
+        return i + 1, tuple(o.at[..., lanes].set(r, mode="drop") for o, r in zip(out, res))
+
+    return jax.lax.while_loop(lambda carry: carry[0] * size < count, body,
+                              (jnp.int32(0), tuple(init)))[1]
+
+
+def _solve_where_needed(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
+    """`_interior_point` run only on the problems whose unconstrained minimiser is infeasible
+    (`_where_needed`); the others keep it (exact). A safety layer's arms far from obstacles
+    (or at rest) need no solve: 40 % of a 1024-arm rollout's arm-steps needed one over its
+    first 3 s, 31 % at 10 s (arms held by their dampers). Same iterate as `_interior_point`
+    per problem; arrays as there."""
+    batch = c.shape[1:]
+    n = int(np.prod(batch, dtype=np.int64))
+    flat = [_flat(v, k, n) for v, k in
+            ((P, 2), (c, 1), (G, 2), (h, 1), (lb, 1), (ub, 1), (hl, 1), (hu, 1))]
+    state, ok = _unconstrained(*flat, penalty)
+    state = _where_needed(lambda *sub: _interior_point(*sub, iterations, penalty), ~ok, flat,
+                          state)
+    return tuple(v.reshape(v.shape[:-1] + batch) for v in state)
 
 
 # ------------------------------------------------------------------ implicit gradient
@@ -340,8 +407,8 @@ def _qp_fwd(P, c, G, h, lower, upper, iterations, penalty):
     diag = jnp.stack([Pb[i, i] for i in range(Pb.shape[0])])
     scale = jnp.maximum(-_min(-diag), float(jnp.finfo(Pb.dtype).tiny) * 1e6)
     inv = 1.0 / scale
-    x, w, z, e, y, wu, zu, wl, zl = _interior_point(Pb * inv, cb * inv, Gb, hb, lb, ub,
-                                                    hl, hu, iterations, penalty)
+    x, w, z, e, y, wu, zu, wl, zl = _solve_where_needed(Pb * inv, cb * inv, Gb, hb, lb, ub,
+                                                        hl, hu, iterations, penalty)
     z, zl, zu, y = (v * scale for v in (z, zl, zu, y))
     out = tuple(_to_leading(v, 1) for v in (x, z, zl, zu, e))
     return out, (Pb, Gb, x, w, z, e, y, wu, zu, wl, zl, hl, hu)
@@ -369,18 +436,27 @@ def _qp_bwd(iterations, penalty, res, cts):
     u = _chol_solve(L, inv, xbar * free)
     v = jnp.zeros_like(z)
     if m:
+        def correct(Gt, L, inv, u, act):
+            Y = jnp.stack([_chol_solve(L, inv, Gt[i]) for i in range(m)], axis=0)
+            S = None  # Gt Y^T (m, m, ...), summed over n
+            for j in range(n):
+                t = Gt[:, j][:, None] * Y[:, j][None, :]
+                S = t if S is None else S + t
+            ridge = (1e3 * eps) * jnp.maximum(1.0, -_min(-jnp.abs(
+                jnp.stack([S[i, i] for i in range(m)]))))
+            S = S + _eye(m, S) * (1.0 - act + ridge * act)[None]
+            Ls, invs = _chol(S)
+            v = _chol_solve(Ls, invs, _matvec(Gt, u)) * act
+            return v, u - _rmatvec(Y, v)
+
+        # Only the problems with an active row need the Schur complement.
+        batch = x.shape[1:]
+        lanes = int(np.prod(batch, dtype=np.int64))
         Gt = G * act[:, None] * free[None, :]
-        Y = jnp.stack([_chol_solve(L, inv, Gt[i]) for i in range(m)], axis=0)
-        S = None  # Gt Y^T (m, m, ...), summed over n
-        for j in range(n):
-            t = Gt[:, j][:, None] * Y[:, j][None, :]
-            S = t if S is None else S + t
-        ridge = (1e3 * eps) * jnp.maximum(1.0, -_min(-jnp.abs(
-            jnp.stack([S[i, i] for i in range(m)]))))
-        S = S + _eye(m, S) * (1.0 - act + ridge * act)[None]
-        Ls, invs = _chol(S)
-        v = _chol_solve(Ls, invs, _matvec(Gt, u)) * act
-        u = u - _rmatvec(Y, v)
+        args = [_flat(a, k, lanes) for a, k in ((Gt, 2), (L, 2), (inv, 1), (u, 1), (act, 1))]
+        v, u = _where_needed(correct, jnp.any(args[4] > 0, axis=0), args,
+                             (_flat(v, 1, lanes), args[3]))
+        v, u = v.reshape(z.shape), u.reshape(x.shape)
     resid = xbar - _matvec(P, u) - (_rmatvec(G, v) if m else 0.0)
     cbar = -u
     Pbar = -0.5 * (u[:, None] * x[None, :] + x[:, None] * u[None, :])

@@ -138,6 +138,15 @@ def distance_rows(normal, columns, dof: int, other_columns=None):
     return jnp.stack(rows, axis=-1)
 
 
+def _row_sum(a):
+    """(..., K, dof) -> (..., K), the sum over the dof written out: a reduce over a small
+    minor axis is a slow library kernel on XLA:CPU (3 of 36 ms of a 1024-arm safe step)."""
+    out = a[..., 0]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., j]
+    return out
+
+
 def _phi(r):
     """The damper's bound shape (module docstring): r below 1, then r + 10 (r - 1)^2,
     capped at PHI_MAX."""
@@ -186,7 +195,7 @@ def _safe_velocity(qdot_nom, jac, rows, distance, valid, q, lower, upper, limite
         if drift is not None:  # a . qdot + drift >= -xi phi
             bound = bound + jnp.where(ok, drift, 0.0)
         # What the velocity box allows along a: demand at most 90 % of it (module docstring).
-        reach = jnp.sum(jnp.maximum(rows * lb[..., None, :], rows * ub[..., None, :]), -1)
+        reach = _row_sum(jnp.maximum(rows * lb[..., None, :], rows * ub[..., None, :]))
         bound = jnp.maximum(bound, -REACH_FRACTION * reach)
         G = jnp.where(ok[..., None], -rows, 0.0)
         h = jnp.where(ok, bound, jnp.asarray(PHI_MAX, dtype))
@@ -208,7 +217,7 @@ def _toward_zero(x, G, h, lb, ub):
     t = jnp.ones(x.shape[:-1], x.dtype)
     if h.shape[-1]:
         ok &= jnp.all(h >= 0, axis=-1)
-        gx = jnp.sum(G * x[..., None, :], axis=-1)
+        gx = _row_sum(G * x[..., None, :])
         over = gx > h  # then gx > h >= 0 where ok: a positive denominator
         t = jnp.minimum(t, jnp.min(jnp.where(over, h / jnp.where(over, gx, 1.0), 1.0), -1))
     hi, lo = x > ub, x < lb

@@ -348,11 +348,16 @@ def _arm_clearance(caps_arm: Capsule, caps: Capsule):
     return jnp.min(sep.distance, axis=1)
 
 
+def _default_separation(n_arms: int) -> float:
+    """Base spacing of a multi-arm scene, m (`sample_arm`)."""
+    return 0.8 if n_arms == 4 else 0.6
+
+
 def sample_arm(key, arm, batch: int, family: str = "static", spec: ObstacleSpec = ARM_OBSTACLES,
                n_arms: int = 1, moving: str = "one", q_nominal=GEN3_NOMINAL,
                q_spread: float = 0.25, goal_spread: float = 0.3,
                sweep: tuple[float, float] = (0.4, 0.9), link_obstacles: float = 0.3,
-               separation: float = 0.6, reach: tuple[float, float] = (0.3, 0.45),
+               separation: float | None = None, reach: tuple[float, float] = (0.3, 0.45),
                dtype=None):
     """Traceable kernel: `batch` arm scenes (A = n_arms arms each) drawn from `key`.
 
@@ -362,6 +367,9 @@ def sample_arm(key, arm, batch: int, family: str = "static", spec: ObstacleSpec 
         spec: the obstacle field along the (first moving) end effector's straight path.
         n_arms: 1; 2 for a dual-arm scene (bases `separation` m apart along y); 4 for a
             4-arm cell (bases on the corners of a square of side `separation`).
+        separation: m; None: 0.6 for two arms, 0.8 for a 4-arm cell (the arms of a 0.6 m
+            square reach into the bases in front of them: half of such cells started with
+            two arms in contact).
         moving: several arms only: "one" (arm 0 moves, the others hold) or "both" (every
             arm moves; the obstacles lie on arm 0's or arm 1's path).
         q_nominal: (dof,) nominal configuration, rad; q_spread: start noise, rad (uniform);
@@ -379,6 +387,7 @@ def sample_arm(key, arm, batch: int, family: str = "static", spec: ObstacleSpec 
     if moving not in ("one", "both"):
         raise ValueError(f"moving: expected 'one' or 'both', got {moving!r}")
     dtype = jnp.result_type(float) if dtype is None else dtype
+    separation = _default_separation(n_arms) if separation is None else separation
     ks = jax.random.split(key, 12)
     qn = jnp.asarray(q_nominal, dtype)
     lo, hi = jnp.asarray(arm.q_lower, dtype), jnp.asarray(arm.q_upper, dtype)
@@ -498,8 +507,8 @@ def point_scenarios(batch: int, seed: int = 0, split: str = "train", family: str
 def arm_scenarios(arm, batch: int, seed: int = 0, split: str = "train", family: str = "static",
                   spec: ObstacleSpec = ARM_OBSTACLES, n_arms: int = 1, moving: str = "one",
                   q_nominal=GEN3_NOMINAL, q_spread: float = 0.25, goal_spread: float = 0.3,
-                  sweep=(0.4, 0.9), link_obstacles: float = 0.3, separation: float = 0.6,
-                  reach=(0.3, 0.45), dtype=None):
+                  sweep=(0.4, 0.9), link_obstacles: float = 0.3,
+                  separation: float | None = None, reach=(0.3, 0.45), dtype=None):
     """`batch` arm scenes (one arm, or a dual-arm cell with n_arms=2) of the given split and
     family; see `sample_arm` for the arguments. Returns (Scenario, ScenarioInfo)."""
     batch = _check_batch(batch)
@@ -517,7 +526,8 @@ def arm_scenarios(arm, batch: int, seed: int = 0, split: str = "train", family: 
     goal_spread = _checks.as_scalar("goal_spread", goal_spread, nonnegative=True)
     sweep = _range("sweep", sweep)
     link_obstacles = _probability("link_obstacles", link_obstacles)
-    separation = _checks.as_scalar("separation", separation, nonnegative=True)
+    separation = (_default_separation(n_arms) if separation is None
+                  else _checks.as_scalar("separation", separation, nonnegative=True))
     reach = _range("reach", reach)
     dtype = _float_dtype_arg(dtype)
     key = split_key(seed, split, family)

@@ -253,3 +253,47 @@ def _reference_n(P, c, G, h, lo, hi, k):
         rhs = np.concatenate([-h[b], lo[b], -hi[b]])
         out.append(quadprog.solve_qp(P[b], -c[b], C, rhs, 0)[0])
     return np.stack(out)
+
+
+def test_only_infeasible_problems_are_iterated_in_chunks():
+    """A (5, 8) batch mixing problems whose unconstrained minimiser is feasible (returned
+    as is: exactly -P^-1 c) with ones that need the iterations (gathered into chunks of
+    ceil(40 / 4) = 10 and solved over several chunks): every x against quadprog, gradients
+    against central differences on both kinds; an all-feasible batch runs no chunk."""
+    P, c, G, h, lo, hi = _instances(7)
+    rng = np.random.default_rng(11)
+    P, c, G, h, lo, hi = (np.concatenate([v, v[:16]]) for v in (P, c, G, h, lo, hi))
+    unc = -np.linalg.solve(P, c[..., None])[..., 0]
+    loose = rng.random(len(P)) < 0.3  # rows and bounds moved beyond the minimiser
+    h = np.where(loose[:, None], np.maximum(h, np.einsum("bij,bj->bi", G, unc) + 0.5), h)
+    lo = np.where(loose[:, None], np.minimum(lo, unc - 0.5), lo)
+    hi = np.where(loose[:, None], np.maximum(hi, unc + 0.5), hi)
+    need = ~loose
+    assert need.sum() > 20 and loose.sum() >= 5  # several chunks of 10, and skipped lanes
+    shape = lambda v: v.reshape(5, 8, *v.shape[1:])  # noqa: E731
+    sol = solve_qp(*map(shape, (P, c, G, h, lo, hi)))
+    x = np.asarray(sol.x).reshape(40, N)
+    np.testing.assert_allclose(x, _reference_n(P, c, G, h, lo, hi, 40), atol=1e-6)
+    np.testing.assert_allclose(x[loose], unc[loose], rtol=1e-12, atol=1e-12)
+    assert np.all(np.asarray(sol.z).reshape(40, M)[loose] == 0.0)
+
+    wts = rng.normal(size=(40, N))
+
+    def loss(c, h):
+        return jnp.sum(solve_qp(*map(shape, (P, c, G, h, lo, hi))).x.reshape(40, N) * wts)
+
+    gc, gh = jax.grad(loss, argnums=(0, 1))(jnp.asarray(c), jnp.asarray(h))
+    step = 1e-5
+    for j in (0, 3, 6):
+        e = np.zeros_like(c)
+        e[:, j] = step
+        fd = [(float(loss(c + e * (np.arange(40) == b)[:, None], h))
+               - float(loss(c - e * (np.arange(40) == b)[:, None], h))) / (2 * step)
+              for b in (int(np.flatnonzero(loose)[0]), int(np.flatnonzero(need)[0]))]
+        np.testing.assert_allclose(np.asarray(gc)[[np.flatnonzero(loose)[0],
+                                                   np.flatnonzero(need)[0]], j], fd,
+                                   rtol=1e-5, atol=1e-7)
+    assert np.all(np.asarray(gh)[loose] == 0.0)  # no active row: no gradient to h
+
+    free = solve_qp(P[loose], c[loose], G[loose], h[loose], lo[loose], hi[loose])
+    np.testing.assert_allclose(np.asarray(free.x), unc[loose], rtol=1e-12, atol=1e-12)

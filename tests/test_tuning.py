@@ -8,6 +8,7 @@ scenes that tuning never saw.
 
 import dataclasses
 import functools
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +20,7 @@ from jaxdmp import scenarios as S
 from jaxdmp import tuning as T
 from jaxdmp.control import ControlConfig, gains
 from jaxdmp.field import BETA_PYDMP, GAMMA_PYDMP, GAMMA_SEED
+from tests import oracles
 
 F32 = jnp.float32
 # Spheres of radius 2-12 cm on and near 0.5-1.5 m straight paths (the published gains fail
@@ -145,14 +147,25 @@ def test_dual_arm_scenes_start_clear():
 
 
 def test_four_arm_cells():
-    """4-arm cells: bases on the corners of a 0.6 m square, every hand reaching sideways
-    towards the cell's middle line (y = 0) by `reach`, obstacles clear of every arm."""
+    """4-arm cells: bases on the corners of a 0.8 m square, every hand reaching sideways
+    towards the cell's middle line (y = 0) by `reach`, obstacles clear of every arm, and no
+    two arms in contact at the start (brute force on sampled link axes)."""
     arm = jaxdmp.kinova_gen3_arm()
-    sc, info = S.arm_scenarios(arm, 4, seed=0, split="test", n_arms=4, moving="both",
+    sc, info = S.arm_scenarios(arm, 32, seed=2026, split="test", n_arms=4, moving="both",
                                dtype=F32)
-    assert sc.start.shape == (4, 4, 7) and sc.base.shape == (4, 4, 4, 4)
+    assert sc.start.shape == (32, 4, 7) and sc.base.shape == (32, 4, 4, 4)
     np.testing.assert_allclose(np.asarray(sc.base)[0, :, :2, 3],
-                               [[-0.3, -0.3], [-0.3, 0.3], [0.3, -0.3], [0.3, 0.3]], atol=1e-6)
+                               [[-0.4, -0.4], [-0.4, 0.4], [0.4, -0.4], [0.4, 0.4]], atol=1e-6)
+    caps = arm.kinematics(sc.start, sc.base).capsules  # (B, A, L)
+    la, lb, lr = (np.asarray(v, float) for v in (caps.a, caps.b, caps.radius))
+    n_links = lr.shape[-1]
+    for i, j in itertools.combinations(range(4), 2):  # every link pair of every arm pair
+        li, lj = np.meshgrid(np.arange(n_links), np.arange(n_links), indexing="ij")
+        li, lj = li.ravel(), lj.ravel()
+        d = [oracles.capsule_distances(la[b, i, li], lb[b, i, li], lr[b, i, li],
+                                       la[b, j, lj], lb[b, j, lj], lr[b, j, lj]).min()
+             for b in range(len(lr))]
+        assert min(d) > 0.0, (i, j, min(d))
     x0 = np.asarray(arm.kinematics(sc.start, sc.base).ee_pose[..., :3, 3])
     dy = np.asarray(sc.goal)[..., 1] - x0[..., 1]
     assert np.all(dy[:, 0::2] >= 0.3 - 1e-6) and np.all(dy[:, 1::2] <= -0.3 + 1e-6)
