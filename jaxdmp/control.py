@@ -6,7 +6,7 @@ closest obstacle points; its velocity is mapped to joint velocities by damped le
 The links then avoid obstacles by one of (`ControlConfig.avoidance`):
 - "safe" (default): the whole-arm safety layer (`jaxdmp.safety`): that joint velocity is the
   nominal of a small QP per arm whose velocity dampers bound how fast each link may close on
-  its nearest obstacle (the other arms' links included), with the velocity limits and the
+  its nearest obstacle and on its nearest link of another arm, with the velocity limits and the
   position-limit dampers as bounds: no link comes closer than `Gains.d_safe`;
 - "push": every link's nearest-obstacle point pushed away through its point Jacobian in the
   null space of the end-effector task (the seed's future work; Maciejewski & Klein 1985);
@@ -521,9 +521,28 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     # Every link against its nearest obstacle: the clearance, and the whole-arm avoidance.
     # Spheres alone (no other arms' links among the obstacles): point-segment kernels.
     spheres = _spheres_only(obs, config, kin.radius.shape[-2])
-    index, valid, (d, c, _, normal) = _nearest_components(
-        links, caps, mask[..., None, :], spheres, (kin.a, kin.b),
-        selection)  # (..., A, L) each
+    n_obs = obs.mask.shape[-1]
+    # The safety layer with other arms: a damper for each link's nearest obstacle AND one
+    # for its nearest link of another arm. One row for the nearest of both let a link
+    # squeezed between an obstacle and another arm close on whichever was second (a held-out
+    # dual-arm cell: the bracelet 9 mm into the other arm's wrist, the sphere alternating).
+    split = (config.avoidance == "safe" and config.other_arms and kin.radius.shape[-2] > 1)
+    if split:
+        def block(lo, hi):  # obstacles [0, n_obs), the other arms' links after them
+            return jax.tree.map(lambda v: v[..., lo:hi, :] if v.ndim > mask.ndim
+                                else v[..., lo:hi], caps), mask[..., None, lo:hi]
+
+        index, valid, (d, c, _, normal) = _nearest_components(
+            links, *block(0, n_obs), obs.spheres, (kin.a, kin.b))
+        _, arm_valid, (arm_d, arm_c, _, arm_normal) = _nearest_components(
+            links, *block(n_obs, mask.shape[-1]), False, (kin.a, kin.b))
+        d_links = d  # the obstacles' rows; the clearance takes both
+        d = jnp.minimum(d, arm_d)
+    else:
+        index, valid, (d, c, _, normal) = _nearest_components(
+            links, caps, mask[..., None, :], spheres, (kin.a, kin.b),
+            selection)  # (..., A, L) each
+        d_links = d
     qd_max = jnp.asarray(arm.qd_max, dtype)
     lower, upper = jnp.asarray(arm.q_lower, dtype), jnp.asarray(arm.q_upper, dtype)
     q = [state.q[..., j] for j in range(dof)]
@@ -548,8 +567,13 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         rows = distance_rows(normal, kin.point_columns(c), dof)  # (..., A, L, dof)
         # Another arm's link moves too, under its own QP: each arm takes half the closing
         # speed allowed (twice the row), so the pair's sum stays within the damper.
-        n_obs = obs.mask.shape[-1]
         rows = jnp.where((index >= n_obs)[..., None], 2.0 * rows, rows)
+        d_rows, valid_rows = d_links, valid
+        if split:
+            rows = jnp.concatenate(
+                [rows, 2.0 * distance_rows(arm_normal, kin.point_columns(arm_c), dof)], -2)
+            d_rows = jnp.concatenate([d_links, arm_d], axis=-1)
+            valid_rows = jnp.concatenate([valid, arm_valid], axis=-1)
         drift = None
         if obstacle_velocity is not None:
             # d_dot = a . qdot + n . v_obstacle: the obstacle's own share of the closing speed
@@ -559,7 +583,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             nearest = jnp.take_along_axis(ov, jnp.minimum(index, n_obs - 1)[..., None], -2)
             drift = jnp.where(index < n_obs, sum(normal[i] * nearest[..., i]
                                                  for i in range(3)), 0.0)
-        d_rows, valid_rows = d, valid
+            if split:  # the other arms' rows: no drift (their own QP takes their half)
+                drift = jnp.concatenate([drift, jnp.zeros_like(arm_d)], axis=-1)
         pairs = tuple(getattr(arm, "self_pairs", ()))
         if config.self_rows and pairs:
             d_self, rows_self = _self_rows(kin, pairs, dof, config.self_rows)
@@ -567,8 +592,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             # d_safe - self_safe (the one damper law, `jaxdmp.safety`).
             d_self = d_self + (ga.d_safe - jnp.asarray(config.self_safe, dtype))
             rows = jnp.concatenate([rows, rows_self], axis=-2)
-            d_rows = jnp.concatenate([d, d_self], axis=-1)
-            valid_rows = jnp.concatenate([valid, jnp.ones(d_self.shape, bool)], axis=-1)
+            d_rows = jnp.concatenate([d_rows, d_self], axis=-1)
+            valid_rows = jnp.concatenate([valid_rows, jnp.ones(d_self.shape, bool)], axis=-1)
             if drift is not None:
                 drift = jnp.concatenate([drift, jnp.zeros_like(d_self)], axis=-1)
         jac = jnp.stack([jnp.stack(ee[j], axis=-1) if j in ee

@@ -9,6 +9,7 @@ differences of a rollout's gradient through the QP (float64).
 """
 
 import dataclasses
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -214,6 +215,41 @@ def test_two_arms_share_the_damper(arm):
                    for i in range(a1.shape[1]) for j in range(a2.shape[1]))
 
     assert worst("ee", gains(gamma=0.0)) < 0.0
+    assert worst("safe", gains()) >= 0.5 * D_SAFE
+
+
+def test_link_between_an_obstacle_and_another_arm(arm):
+    """A held-out dual-arm cell (seed 2026, scene 29 of 64) where arm A's wrist passes between
+    a sphere and arm B's links, both gaps closing: each link has a damper for its nearest
+    obstacle and one for its nearest link of the other arm (with one row for the nearer of
+    the two, the other gap closed to 0.4 mm), so every gap stays above half of d_s (brute
+    force: every link against the sphere and every link pair, exact enumeration), where
+    the end-effector-only controller touches."""
+    sc, _ = jaxdmp.arm_scenarios(arm, 64, seed=2026, split="test", family="static",
+                                 n_arms=2)
+    one = jax.tree.map(lambda v: v[29:30], sc)
+    caps, mask = one.obstacles.capsules, np.asarray(one.obstacles.mask)[0]
+    oa, ob, orad = (np.asarray(v, float)[0][mask] for v in (caps.a, caps.b, caps.radius))
+    bases = np.asarray(one.base, float)[0]
+
+    def worst(avoidance, g):
+        tr = rollout(jaxdmp.dmp_params(), g, one, 200, DT, arm=arm,
+                     config=ControlConfig(avoidance=avoidance))
+        q = np.asarray(tr.q, float)[:, 0]  # (T, 2, 7)
+        links = [_link_capsules(arm, q[:, k], bases[k]) for k in range(2)]
+        out, t = np.inf, len(q)
+        for a, b, r in links:  # every link against every obstacle
+            for i, j in itertools.product(range(a.shape[1]), range(len(orad))):
+                out = min(out, float(oracles.capsule_distances(
+                    a[:, i], b[:, i], r[:, i], np.broadcast_to(oa[j], (t, 3)),
+                    np.broadcast_to(ob[j], (t, 3)), np.full(t, orad[j])).min()))
+        (a1, b1, r1), (a2, b2, r2) = links
+        for i, j in itertools.product(range(a1.shape[1]), range(a2.shape[1])):
+            out = min(out, float(oracles.capsule_distances(
+                a1[:, i], b1[:, i], r1[:, i], a2[:, j], b2[:, j], r2[:, j]).min()))
+        return out
+
+    assert worst("ee", gains()) < 0.0
     assert worst("safe", gains()) >= 0.5 * D_SAFE
 
 
