@@ -271,6 +271,9 @@ def cost(jaxdmp, quick: bool) -> dict:
     return res
 
 
+ACCEL_MAX = 10.0  # rad/s^2, the MuJoCo row with a bounded command change
+
+
 def mujoco_contacts(jaxdmp, arm, quick: bool, seed: int = 2026) -> dict:
     """Closed loop through MuJoCo Menagerie's Gen3 (Kinova's meshes, position servos,
     gravity compensation, 2 ms physics) at 100 Hz: per controller, the held-out static
@@ -295,13 +298,17 @@ def mujoco_contacts(jaxdmp, arm, quick: bool, seed: int = 2026) -> dict:
     # Each controller fed MuJoCo's measured state; the safety layer also fed the servos'
     # reference (`closed_loop(feedback="reference")`: its dampers bound the commanded
     # trajectory, which the arm tracks from behind).
-    runs = [(ctrl, "measured") for ctrl in CONTROLLERS] + [("safe", "reference")]
+    # And the safety layer with its command's change bounded (`ControlConfig.accel_max`,
+    # rad/s^2): the servos chatter where the command jumps.
+    runs = ([(ctrl, "measured") for ctrl in CONTROLLERS] + [("safe", "reference")]
+            + [(f"safe, accel_max {ACCEL_MAX:g}", "measured")])
     ctls = {}
     for ctrl, feedback in runs:
         if ctrl not in ctls:
+            cfg = (jaxdmp.ControlConfig(avoidance=ctrl) if ctrl in CONTROLLERS else
+                   jaxdmp.ControlConfig(avoidance="safe", accel_max=ACCEL_MAX))
             ctls[ctrl] = jaxdmp.Controller(arm, dmp, jaxdmp.gains(dtype=np.float32),
-                                           capacity=16,
-                                           config=jaxdmp.ControlConfig(avoidance=ctrl))
+                                           capacity=16, config=cfg)
         ctl = ctls[ctrl]
         contact, reached, min_d = [], [], []
         for i in picks:

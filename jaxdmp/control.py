@@ -168,6 +168,12 @@ class ControlConfig:
             see `jaxdmp.robots`), and the capsules already cover the meshes.
         xi_joint, q_safe, q_influence: the joint position-limit dampers of the safety
             layer (rad/s, rad, rad; `jaxdmp.safety.DamperGains`).
+        accel_max: None (default), or rad/s^2: the safety layer bounds the command's change
+            from the previous command, |qdot_j - qdot_prev_j| <= accel_max dt, where a
+            previous command is given (`arm_step(qdot_prev=...)`; the `Controller` carries
+            its own), with rest always admissible (a stop is never refused, so the dampers
+            stay feasible). For position servos: Menagerie's force-limited wrist servos
+            chatter at ~180 rad/s when the command jumps from rest to qd_max in a 10 ms tick.
     """
 
     avoidance: str = "safe"
@@ -184,6 +190,7 @@ class ControlConfig:
     xi_joint: float = 1.0
     q_safe: float = 0.02
     q_influence: float = 0.3
+    accel_max: float | None = None
 
     def __post_init__(self):
         if self.avoidance not in AVOIDANCE:
@@ -192,6 +199,9 @@ class ControlConfig:
             raise ValueError(f"self_rows: must be >= 0, got {self.self_rows}")
         if not self.self_safe >= 0:
             raise ValueError(f"self_safe: must be >= 0, got {self.self_safe}")
+        if self.accel_max is not None and not (np.isfinite(self.accel_max)
+                                               and self.accel_max > 0):
+            raise ValueError(f"accel_max: must be None or > 0, got {self.accel_max}")
 
 
 class ArmState(NamedTuple):
@@ -465,7 +475,7 @@ def _self_rows(kin: ControlKinematics, pairs, dof: int, k: int):
 
 
 def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles, base, dt,
-             config: ControlConfig, prelude=None, obstacle_velocity=None):
+             config: ControlConfig, prelude=None, obstacle_velocity=None, qdot_prev=None):
     """One closed-loop step of A arms per scene.
 
     Args:
@@ -484,6 +494,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             translation velocity, m/s: the safety layer's dampers then bound the closing
             speed of link and obstacle together (an obstacle that approaches makes the
             link retreat).
+        qdot_prev: None, or (..., A, dof) the previous step's joint velocity command,
+            rad/s: with `config.accel_max`, the safety layer's bound on the command's change.
 
     Returns:
         (new ArmState, StepRecord).
@@ -606,7 +618,9 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         qd, _ = _safe_velocity(jnp.stack(qdot, axis=-1), jac, rows, d_rows, valid_rows,
                                state.q,
                                lower, upper, limited_arr, qd_max, dampers,
-                               config.joint_weight, config.qp_iterations, PENALTY, drift)
+                               config.joint_weight, config.qp_iterations, PENALTY, drift,
+                               None if config.accel_max is None or qdot_prev is None
+                               else (qdot_prev, config.accel_max * dt))
         # The box holds the velocity limits and the position-limit dampers: no scaling, no
         # clamp (a start outside a limit recovers within qd_max, at least qd_max / 2
         # inwards, and never snaps back).

@@ -53,6 +53,8 @@ class ControllerState(NamedTuple):
             `ControlConfig.goal_filter`, which starts from it), m.
         t: (..., A) seconds since the goal was set (reset or `set_goal`): the goal moves as
             goal + t * goal_velocity.
+        qdot: (..., A, dof) the last step's joint velocity command (0 at reset), rad/s: the
+            reference of `ControlConfig.accel_max`.
     """
 
     s: jax.Array
@@ -60,6 +62,7 @@ class ControllerState(NamedTuple):
     v: jax.Array
     goal: jax.Array
     t: jax.Array
+    qdot: jax.Array
 
 
 class Command(NamedTuple):
@@ -99,8 +102,9 @@ def _state(arm, dmp: DMP, q0, goal, base) -> ControllerState:
     lead = jnp.broadcast_shapes(x0.shape[:-1], goal.shape[:-1], jnp.shape(dmp.tau),
                                 jnp.shape(dmp.alpha))
     vec = lambda u: jnp.broadcast_to(jnp.asarray(u, dtype), (*lead, 3))  # noqa: E731
+    qdot = jnp.zeros((*lead, q0.shape[-1]), dtype)
     return ControllerState(jnp.ones(lead, dtype), vec(x0), vec(0.0), vec(goal),
-                           jnp.zeros(lead, dtype))
+                           jnp.zeros(lead, dtype), qdot)
 
 
 def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_velocity,
@@ -126,12 +130,13 @@ def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_vel
         keep = jnp.exp(-config.goal_filter * dt)
         goal = keep * state.goal + (1.0 - keep) * goal
     new, rec = arm_step(arm, dmp, g, ArmState(q, v, state.s), goal, state.x0, obs, base, dt,
-                        config, None if comps is None else (comps, None), obstacle_velocity)
+                        config, None if comps is None else (comps, None), obstacle_velocity,
+                        state.qdot)
     dist = None if mconfig is None else _distances(_Known(arm, kin.capsules), q, obs, base,
                                                     mconfig)
     shape = new.v.shape
     out = ControllerState(new.s, jnp.broadcast_to(state.x0, shape), new.v,
-                          jnp.broadcast_to(goal, shape), state.t + dt)
+                          jnp.broadcast_to(goal, shape), state.t + dt, rec.qdot)
     return out, Command(rec.qdot, rec.q, rec.x, rec.v, rec.field, rec.clearance, dist)
 
 
@@ -245,7 +250,7 @@ def _front_packed(*args, **kwargs):
     array costs ~1.5 us a call; 5 instead of 18)."""
     new, cmd = _front(*args, **kwargs)
     flat = jnp.concatenate([u.reshape(-1) for u in jax.tree.leaves(cmd)])
-    return (new.s, new.v, new.goal, new.t), flat
+    return (new.s, new.v, new.goal, new.t, new.qdot), flat
 
 
 class Controller:
@@ -472,8 +477,8 @@ class Controller:
         args = (packed, self._state, self._goal, self._goal_velocity, obs, base, ov)
         if self._layout is None:
             self._layout = _layout(self._shapes(*args)[1])
-        (s, v, goal, t), flat = self._fn(*args)
-        self._state = ControllerState(s, self._state.x0, v, goal, t)
+        (s, v, goal, t, qdot), flat = self._fn(*args)
+        self._state = ControllerState(s, self._state.x0, v, goal, t, qdot)
         treedef, parts = self._layout
         flat = np.array(flat)  # a copy (~0.3 us): writable arrays, independent of the device
         return jax.tree.unflatten(treedef, [flat[i:j].reshape(shape) for i, j, shape in parts])

@@ -168,15 +168,29 @@ def _joint_bounds(q, lower, upper, limited, qd_max, g: DamperGains):
     return jnp.where(crossed, mid, lb), jnp.where(crossed, mid, ub)
 
 
+def _rate_bounds(lb, ub, qdot_prev, max_change):
+    """The velocity box (..., dof) narrowed to qdot_prev +- max_change (rad/s), widened to
+    keep 0: a stop is always admissible, so wherever the dampers admit rest they stay
+    feasible. Where the position-limit dampers demand more (a recovery from outside a
+    limit), the box is theirs."""
+    lo = jnp.maximum(lb, jnp.minimum(qdot_prev - max_change, 0.0))
+    hi = jnp.minimum(ub, jnp.maximum(qdot_prev + max_change, 0.0))
+    bad = lo > hi
+    return jnp.where(bad, lb, lo), jnp.where(bad, ub, hi)
+
+
 def _safe_velocity(qdot_nom, jac, rows, distance, valid, q, lower, upper, limited, qd_max,
-                   g: DamperGains, joint_weight, iterations, penalty, drift=None):
+                   g: DamperGains, joint_weight, iterations, penalty, drift=None, rate=None):
     """`safe_velocity` without validation (for callers inside jit). Arrays as documented
     there, already of one dtype; returns (qdot, relaxed). `drift`: None or (..., K), the
-    distances' rates from the obstacles' own motion, m/s (d_dot = a . qdot + drift)."""
+    distances' rates from the obstacles' own motion, m/s (d_dot = a . qdot + drift).
+    `rate`: None or (qdot_prev (..., dof), max_change): `_rate_bounds`."""
     dtype = qdot_nom.dtype
     dof = qdot_nom.shape[-1]
     gj = jax.tree.map(lambda v: jnp.asarray(v, dtype)[..., None], g)  # per joint / row
     lb, ub = _joint_bounds(q, lower, upper, limited, qd_max, gj)
+    if rate is not None:
+        lb, ub = _rate_bounds(lb, ub, jnp.asarray(rate[0], dtype), rate[1])
     w = jnp.asarray(joint_weight, dtype)
     if jac is None:
         metric = w * jnp.eye(dof, dtype=dtype)

@@ -279,3 +279,39 @@ def test_float32_stays_float32(model):
     state = jaxdmp.controller_state(arm, dmp32, Q0[None].astype(np.float32),
                                     goal[None].astype(np.float32))
     assert state.x0.dtype == jnp.float32 and state.s.dtype == jnp.float32
+
+
+def test_accel_max_bounds_the_command_change(model):
+    """ControlConfig(accel_max=a): every command is within a dt of the previous one per
+    joint, or between it and rest (a stop is never refused); the first step starts from rest
+    (the state's qdot at reset), where the unbounded controller jumps. Hand-derived boxes for
+    `safety._rate_bounds`: the previous command +- the change, widened to keep 0, the
+    position-limit dampers' box where they demand more."""
+    from jaxdmp.safety import _rate_bounds
+
+    lb, ub = np.full(4, -1.2), np.full(4, 1.2)
+    lo, hi = _rate_bounds(lb, ub, np.array([0.0, 1.0, -1.0, 0.05]), 0.1)
+    np.testing.assert_allclose(lo, [-0.1, 0.0, -1.1, -0.05], atol=1e-15)
+    np.testing.assert_allclose(hi, [0.1, 1.1, 0.0, 0.15], atol=1e-15)
+    lo, hi = _rate_bounds(np.array([0.6]), np.array([1.2]), np.array([-0.5]), 0.1)  # recovery
+    np.testing.assert_allclose([lo[0], hi[0]], [0.6, 1.2])
+
+    arm, dmp, gains, goal = model
+    a = 5.0
+    ctls = [jaxdmp.Controller(arm, dmp, gains, capacity=8, dtype=np.float64, dt=DT,
+                              config=jaxdmp.ControlConfig(accel_max=v)) for v in (a, None)]
+    for c in ctls:
+        for centre, r in zip(CENTRES, RADII):
+            c.add_sphere(centre, r)
+        c.reset(Q0, goal)
+    assert np.max(np.abs(ctls[1].step(Q0).qdot)) > 2 * a * DT  # unbounded: a jump from rest
+    q, prev = Q0, np.zeros(7)
+    for _ in range(STEPS):
+        cmd = ctls[0].step(q)
+        change = cmd.qdot - prev
+        toward_rest = (cmd.qdot * prev >= 0) & (np.abs(cmd.qdot) <= np.abs(prev))
+        assert np.all((np.abs(change) <= a * DT + 1e-9) | toward_rest), change
+        prev, q = cmd.qdot, cmd.q_target
+    assert np.linalg.norm(q - Q0) > 0.01  # it moved
+    with pytest.raises(ValueError, match="accel_max"):
+        jaxdmp.ControlConfig(accel_max=0.0)
