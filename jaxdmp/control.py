@@ -6,8 +6,8 @@ closest obstacle points; its velocity is mapped to joint velocities by damped le
 The links then avoid obstacles by one of (`ControlConfig.avoidance`):
 - "safe" (default): the whole-arm safety layer (`jaxdmp.safety`): that joint velocity is the
   nominal of a small QP per arm whose velocity dampers bound how fast each link may close on
-  its nearest obstacle and on its nearest link of another arm, with the velocity limits and the
-  position-limit dampers as bounds: no link comes closer than `Gains.d_safe`;
+  its two nearest obstacles and on its nearest link of another arm, with the velocity limits
+  and the position-limit dampers as bounds: no link comes closer than `Gains.d_safe`;
 - "push": every link's nearest-obstacle point pushed away through its point Jacobian in the
   null space of the end-effector task (the seed's future work; Maciejewski & Klein 1985);
   joint velocity limits by uniform scaling, revolute position limits by clamping;
@@ -161,6 +161,11 @@ class ControlConfig:
             from 8 to 17 s and its gradient's from 67 to ~320 s (the QP's written-out
             algebra grows with its rows); 0 where the arm cannot fold onto itself and
             gradients compile often.
+        obstacle_rows: the safety layer's obstacle dampers per link: 2 (default), one for
+            its nearest obstacle and one for the next nearest; 1, the nearest only. With
+            one, a link squeezed between two obstacles closed on whichever was second (a
+            held-out one-arm scene: the forearm and the first wrist link between two
+            spheres, the nearest alternating step by step, 2 cm through d_s into contact).
         self_safe: distance the self-collision dampers stop a pair at, m (their influence
             distance is d_influence - d_safe + self_safe): smaller than `Gains.d_safe`
             because some non-adjacent Gen3 capsules are never more than 2.7-3 cm apart
@@ -186,6 +191,7 @@ class ControlConfig:
     qp_iterations: int = 8
     joint_weight: float = 0.01
     self_rows: int = 4
+    obstacle_rows: int = 2
     self_safe: float = 0.005
     xi_joint: float = 1.0
     q_safe: float = 0.02
@@ -197,6 +203,8 @@ class ControlConfig:
             raise ValueError(f"avoidance: expected one of {AVOIDANCE}, got {self.avoidance!r}")
         if self.self_rows < 0:
             raise ValueError(f"self_rows: must be >= 0, got {self.self_rows}")
+        if self.obstacle_rows not in (1, 2):
+            raise ValueError(f"obstacle_rows: expected 1 or 2, got {self.obstacle_rows}")
         if not self.self_safe >= 0:
             raise ValueError(f"self_safe: must be >= 0, got {self.self_safe}")
         if self.accel_max is not None and not (np.isfinite(self.accel_max)
@@ -459,10 +467,11 @@ def _self_rows(kin: ControlKinematics, pairs, dof: int, k: int):
     take = lambda comp, idx: tuple(_take_static(v, idx, -1) for v in comp)  # noqa: E731
     ri, rj = (_take_static(kin.radius, idx, -1) for idx in (si, sj))
     dist, pi, pj, normal = _separation_components(
-        take(kin.a, si), take(kin.b, si), ri, take(kin.a, sj), take(kin.b, sj), rj)
+        take(kin.a, si), take(kin.b, si), ri, take(kin.a, sj), take(kin.b, sj), rj,
+        barriers=True)
     # Computed once: else XLA:CPU fuses the whole pair kernel into the rows' assembly and
     # re-runs it for every (row, joint) entry (29 of 84 ms of a 1024-arm safe step).
-    dist, normal = materialize(dist), tuple(materialize(v) for v in normal)
+    dist = materialize(dist)
     pi, pj = (tuple(materialize(v) for v in p) for p in (pi, pj))
     rows = distance_rows(normal, kin.point_columns(pi, si), dof,
                          other_columns=kin.point_columns(pj, sj))  # (..., A, P, dof)
@@ -530,7 +539,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     ee_jjt = tuple(materialize(v) for v in _jjt(ee))  # both of its solves read it
     qdot = _dls(ee, split(v_des / tau), config.damping, dof, ee_jjt)
 
-    # Every link against its nearest obstacle: the clearance, and the whole-arm avoidance.
+    # Every link against its nearest obstacle: the clearance, and the whole-arm avoidance
+    # (the safety layer adds each link's next nearest below).
     # Spheres alone (no other arms' links among the obstacles): point-segment kernels.
     spheres = _spheres_only(obs, config, kin.radius.shape[-2])
     n_obs = obs.mask.shape[-1]
@@ -550,11 +560,13 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             links, *block(n_obs, mask.shape[-1]), False, (kin.a, kin.b))
         d_links = d  # the obstacles' rows; the clearance takes both
         d = jnp.minimum(d, arm_d)
+        obs_caps, obs_mask, obs_spheres = *block(0, n_obs), obs.spheres
     else:
         index, valid, (d, c, _, normal) = _nearest_components(
             links, caps, mask[..., None, :], spheres, (kin.a, kin.b),
             selection)  # (..., A, L) each
         d_links = d
+        obs_caps, obs_mask, obs_spheres = caps, mask[..., None, :], spheres
     qd_max = jnp.asarray(arm.qd_max, dtype)
     lower, upper = jnp.asarray(arm.q_lower, dtype), jnp.asarray(arm.q_upper, dtype)
     q = [state.q[..., j] for j in range(dof)]
@@ -580,23 +592,38 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # Another arm's link moves too, under its own QP: each arm takes half the closing
         # speed allowed (twice the row), so the pair's sum stays within the damper.
         rows = jnp.where((index >= n_obs)[..., None], 2.0 * rows, rows)
-        d_rows, valid_rows = d_links, valid
+        d_rows, valid_rows, near = [d_links], [valid], [(index, normal)]
+        if config.obstacle_rows == 2:
+            # The next nearest obstacle of each link (config.obstacle_rows).
+            others = obs_mask & (jnp.arange(obs_mask.shape[-1]) != index[..., None])
+            index2, valid2, (d2, c2, _, normal2) = _nearest_components(
+                links, obs_caps, others, obs_spheres, (kin.a, kin.b))
+            rows = jnp.concatenate(
+                [rows, distance_rows(normal2, kin.point_columns(c2), dof)], -2)
+            d_rows.append(d2)
+            valid_rows.append(valid2)
+            near.append((index2, normal2))
         if split:
             rows = jnp.concatenate(
                 [rows, 2.0 * distance_rows(arm_normal, kin.point_columns(arm_c), dof)], -2)
-            d_rows = jnp.concatenate([d_links, arm_d], axis=-1)
-            valid_rows = jnp.concatenate([valid, arm_valid], axis=-1)
+            d_rows.append(arm_d)
+            valid_rows.append(arm_valid)
+        d_rows = jnp.concatenate(d_rows, axis=-1)
+        valid_rows = jnp.concatenate(valid_rows, axis=-1)
         drift = None
         if obstacle_velocity is not None:
             # d_dot = a . qdot + n . v_obstacle: the obstacle's own share of the closing speed
-            # (the link's nearest obstacle; another arm's link: 0, its QP takes its half).
+            # (another arm's link: 0, its QP takes its half).
             ov = jnp.asarray(obstacle_velocity, dtype)
             ov = jnp.broadcast_to(ov[..., None, :, :], (*index.shape[:-1], n_obs, 3))
-            nearest = jnp.take_along_axis(ov, jnp.minimum(index, n_obs - 1)[..., None], -2)
-            drift = jnp.where(index < n_obs, sum(normal[i] * nearest[..., i]
-                                                 for i in range(3)), 0.0)
+            drift = []
+            for idx, nrm in near:
+                v_o = jnp.take_along_axis(ov, jnp.minimum(idx, n_obs - 1)[..., None], -2)
+                drift.append(jnp.where(idx < n_obs, sum(nrm[i] * v_o[..., i]
+                                                        for i in range(3)), 0.0))
             if split:  # the other arms' rows: no drift (their own QP takes their half)
-                drift = jnp.concatenate([drift, jnp.zeros_like(arm_d)], axis=-1)
+                drift.append(jnp.zeros_like(arm_d))
+            drift = jnp.concatenate(drift, axis=-1)
         pairs = tuple(getattr(arm, "self_pairs", ()))
         if config.self_rows and pairs:
             d_self, rows_self = _self_rows(kin, pairs, dof, config.self_rows)

@@ -340,12 +340,16 @@ def _stacked(sep) -> Separation:
     return Separation(d, stack(px), stack(py), stack(n))
 
 
-def _separation_components(p1, q1, r1, p2, q2, r2):
+def _separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
     """The separation kernel on component arrays: endpoints as 3-tuples of (...), radii (...).
     Returns (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple).
 
     Internal callers that keep working on components (the controller) use this directly:
-    XLA on CPU runs (..., 3)-shaped outputs several times slower than component arrays."""
+    XLA on CPU runs (..., 3)-shaped outputs several times slower than component arrays.
+    `barriers` (static): compute (s, t) and the normal once (`materialize`), for a caller
+    whose consumers XLA would otherwise fuse the whole kernel into, once per output (the
+    safety layer's self rows); off, the kernel stays one fusion (the monitor: 17 kernels
+    fewer per call)."""
     dtype = jnp.result_type(p1[0])
     tiny = _tiny_length(dtype)
     tiny_sq = tiny * tiny
@@ -354,14 +358,16 @@ def _separation_components(p1, q1, r1, p2, q2, r2):
     s, t, diff, amp_sq = _segment_params(p1, d1, p2, d2, tiny_sq)
     # (s, t) computed once: else XLA:CPU re-runs the whole parameter search in the fusion of
     # each of the ten outputs (a 1024-arm safe step spent ~4 ms on 21 self pairs).
-    s, t, amp_sq = materialize(s), materialize(t), materialize(amp_sq)
+    if barriers:
+        s, t, amp_sq = materialize(s), materialize(t), materialize(amp_sq)
     diff = tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
     # Below its noise floor the gap has no direction: use the deterministic fallback (for an
     # interior solution it is d1 x d2, the true common normal up to sign).
     eps = jnp.finfo(dtype).eps
     floor_sq = jnp.maximum((64.0 * eps * _magnitude(p1, d1, p2, d2)) ** 2 * amp_sq, tiny_sq)
     normal, _ = _unit_or(diff, _fallback_normal(d1, d2, tiny_sq), floor_sq)
-    normal = tuple(materialize(v) for v in normal)  # read by seven outputs
+    if barriers:
+        normal = tuple(materialize(v) for v in normal)  # read by seven outputs
 
     # Distance by the envelope theorem: stopped (s, t) and a stopped unit normal give the exact
     # gradient wherever the distance is differentiable, and a finite subgradient elsewhere.

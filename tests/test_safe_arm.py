@@ -253,6 +253,33 @@ def test_link_between_an_obstacle_and_another_arm(arm):
     assert worst("safe", gains()) >= 0.5 * D_SAFE
 
 
+def test_link_between_two_obstacles(arm):
+    """A held-out one-arm scene (seed 2026, static family, scene 177 of 256) where the
+    forearm and the first wrist link pass between two spheres: each link has a damper for its
+    nearest obstacle and one for the next nearest (`ControlConfig.obstacle_rows`; with the
+    nearest only, the nearest alternated step by step and the links went 1 cm into a sphere),
+    so every link stays at d_s (brute force: every link against every obstacle, exact
+    enumeration at every step)."""
+    sc, _ = jaxdmp.arm_scenarios(arm, 256, seed=2026, split="test", family="static")
+    one = jax.tree.map(lambda v: v[177:178], sc)
+    caps, mask = one.obstacles.capsules, np.asarray(one.obstacles.mask)[0]
+    oa, ob, orad = (np.asarray(v, float)[0][mask] for v in (caps.a, caps.b, caps.radius))
+
+    def worst(rows):
+        tr = rollout(jaxdmp.dmp_params(), gains(), one, 300, DT, arm=arm,
+                     config=ControlConfig(avoidance="safe", obstacle_rows=rows))
+        a, b, r = _link_capsules(arm, np.asarray(tr.q, float)[:, 0, 0])
+        t = len(a)
+        return min(float(oracles.capsule_distances(
+            a[:, i], b[:, i], r[:, i], np.broadcast_to(oa[j], (t, 3)),
+            np.broadcast_to(ob[j], (t, 3)), np.full(t, orad[j])).min())
+            for i, j in itertools.product(range(a.shape[1]), range(len(orad))))
+
+    assert len(orad) >= 2
+    assert worst(1) < 0.0
+    assert worst(2) >= D_SAFE - 1e-4
+
+
 def test_rollout_gradient_through_the_qp_central_differences(arm):
     """d loss / d (gamma, xi, d_safe) of a short Gen3 rollout whose dampers are active
     (a sphere 5 cm from half_arm_2_link), float64, against central differences."""
