@@ -436,24 +436,44 @@ def _qp_bwd(iterations, penalty, res, cts):
     u = _chol_solve(L, inv, xbar * free)
     v = jnp.zeros_like(z)
     if m:
-        def correct(Gt, L, inv, u, act):
-            Y = jnp.stack([_chol_solve(L, inv, Gt[i]) for i in range(m)], axis=0)
-            S = None  # Gt Y^T (m, m, ...), summed over n
+        k = min(m, n)
+
+        def correct(Gt, L, inv, u, act, z):
+            if k < m:
+                # At most n active rows are linearly independent (fewer with active bounds):
+                # the Schur complement of the k = n rows with the largest multipliers among
+                # the active ones. A degenerate set (more than n active) has no unique
+                # gradient anyway; the written-out m x m factorisation cost compile time
+                # cubic in m (20 rows: minutes for a rollout's gradient).
+                pick = jax.lax.top_k((act * (1.0 + z)).T, k)[1].T  # (k, lanes)
+                Gk = jnp.take_along_axis(Gt, jnp.broadcast_to(pick[:, None], (k,) + Gt.shape[1:]),
+                                         axis=0)
+                ak = jnp.take_along_axis(act, pick, axis=0)
+            else:
+                Gk, ak = Gt, act
+            Y = jnp.stack([_chol_solve(L, inv, Gk[i]) for i in range(k)], axis=0)
+            S = None  # Gk Y^T (k, k, ...), summed over n
             for j in range(n):
-                t = Gt[:, j][:, None] * Y[:, j][None, :]
+                t = Gk[:, j][:, None] * Y[:, j][None, :]
                 S = t if S is None else S + t
             ridge = (1e3 * eps) * jnp.maximum(1.0, -_min(-jnp.abs(
-                jnp.stack([S[i, i] for i in range(m)]))))
-            S = S + _eye(m, S) * (1.0 - act + ridge * act)[None]
+                jnp.stack([S[i, i] for i in range(k)]))))
+            S = S + _eye(k, S) * (1.0 - ak + ridge * ak)[None]
             Ls, invs = _chol(S)
-            v = _chol_solve(Ls, invs, _matvec(Gt, u)) * act
-            return v, u - _rmatvec(Y, v)
+            vk = _chol_solve(Ls, invs, _matvec(Gk, u)) * ak
+            u = u - _rmatvec(Y, vk)
+            if k == m:
+                return vk, u
+            rows = jnp.arange(m, dtype=pick.dtype)[:, None]
+            v = sum(jnp.where(rows == pick[i], vk[i], 0.0) for i in range(k))  # (m, lanes)
+            return v, u
 
         # Only the problems with an active row need the Schur complement.
         batch = x.shape[1:]
         lanes = int(np.prod(batch, dtype=np.int64))
         Gt = G * act[:, None] * free[None, :]
-        args = [_flat(a, k, lanes) for a, k in ((Gt, 2), (L, 2), (inv, 1), (u, 1), (act, 1))]
+        args = [_flat(a, k_, lanes) for a, k_ in ((Gt, 2), (L, 2), (inv, 1), (u, 1), (act, 1),
+                                                    (z, 1))]
         v, u = _where_needed(correct, jnp.any(args[4] > 0, axis=0), args,
                              (_flat(v, 1, lanes), args[3]))
         v, u = v.reshape(z.shape), u.reshape(x.shape)
