@@ -443,8 +443,8 @@ def _qp_bwd(iterations, penalty, res, cts):
                 # At most n active rows are linearly independent (fewer with active bounds):
                 # the Schur complement of the k = n rows with the largest multipliers among
                 # the active ones. A degenerate set (more than n active) has no unique
-                # gradient anyway; the written-out m x m factorisation cost compile time
-                # cubic in m (20 rows: minutes for a rollout's gradient).
+                # gradient anyway. The written-out factorisation is then k x k whatever m
+                # (its code grows as k^3).
                 pick = jax.lax.top_k((act * (1.0 + z)).T, k)[1].T  # (k, lanes)
                 Gk = jnp.take_along_axis(Gt, jnp.broadcast_to(pick[:, None], (k,) + Gt.shape[1:]),
                                          axis=0)
