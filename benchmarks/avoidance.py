@@ -127,28 +127,24 @@ def unavoidable(jaxdmp, arm, sc, steps) -> np.ndarray:
 
 
 def scene_metrics(arm, tr, sc, steps) -> dict:
-    """Per scene (B,): contact, min clearance, reached, time to goal, path ratio."""
+    """Per scene (B,): contact, min clearance, reached, time to goal, path ratio
+    (`jaxdmp.metrics`, the moving goals judged where they are at the end of each step)."""
+    from jaxdmp import metrics
+
     clear = np.asarray(tr.clearance, np.float64)  # (T, B, A)
     b = clear.shape[1]
-    min_clear = clear.reshape(steps, b, -1).min(axis=(0, 2))
-    x = np.asarray(tr.x, np.float64)  # (T, B, A, 3)
-    err = np.linalg.norm(x - _goal_at(sc, steps), axis=-1).max(axis=-1)  # (T, B)
-    near = err < GOAL_TOL
-    hold = int(round(HOLD_S / DT))
-    reached = near[-hold:].all(axis=0)
-    # first step after which the error stays below the tolerance
-    stays = np.flip(np.cumprod(np.flip(near, 0), axis=0), 0).astype(bool)
-    first = np.where(stays.any(0), stays.argmax(0), steps)
+    min_clear = np.asarray(metrics.min_clearance(tr), np.float64)
+    goal = _goal_at(sc, steps)
+    reached = np.asarray(metrics.reached(tr, GOAL_TOL, int(round(HOLD_S / DT)), goal))
     x_start = np.asarray(arm.kinematics(sc.start, sc.base).ee_pose[..., :3, 3], np.float64)
-    x_all = np.concatenate([x_start[None], x], axis=0)
-    path = np.linalg.norm(np.diff(x_all, axis=0), axis=-1).sum(0).max(-1)
-    straight = np.linalg.norm(np.asarray(sc.goal, np.float64) - x_all[0], axis=-1).max(-1)
     start = clear[0].reshape(b, -1).min(-1)
     return {"contact": min_clear < 0, "start contact": start < 0,
             "deeper": min_clear < np.minimum(start, 0.0) - 1e-4,
             "min clearance": min_clear, "reached": reached,
-            "time to goal": np.where(reached, DT * (first + 1), np.nan),
-            "path ratio": path / np.maximum(straight, 1e-3)}
+            "time to goal": np.where(reached, np.asarray(
+                metrics.time_to_goal(tr, DT, GOAL_TOL, goal)), np.nan),
+            "path ratio": np.asarray(metrics.path_ratio(tr._replace(
+                goal=np.broadcast_to(np.asarray(sc.goal), tr.goal.shape)), x_start))}
 
 
 def run_sets(jaxdmp, arm, sets, steps, gain_sets):

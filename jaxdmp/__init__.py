@@ -3,6 +3,7 @@
 Public names are re-exported here; each lives in a module of its own (see README).
 """
 
+from jaxdmp import metrics, scene_report  # namespaces: jaxdmp.metrics.reached, ...
 from jaxdmp.arm import (
     Arm,
     ArmKinematics,
@@ -165,4 +166,6 @@ __all__ = [
     "family_gains",
     "loss_terms",
     "tune",
+    "metrics",
+    "scene_report",
 ]

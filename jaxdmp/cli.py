@@ -32,6 +32,7 @@ EXPERIMENTS = {
     "ee_vs_whole_arm": "new: end-effector-only vs whole-arm avoidance on random scenes",
     "moving_goal": "new: a jumping/moving goal and a moving obstacle, hoffmann vs simplified",
     "tuning": "new: tuned vs hand-set gains (the tuning engineer's script)",
+    "tuning_convergence": "new: Gen3 tuning, raw vs clipped gradients, held-out curves",
     "table1": "Table I: collision monitoring timings (benchmarks/table1.py)",
 }
 Q0 = (0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0)  # Gen3 start pose, rad: the hand forward

@@ -127,6 +127,14 @@ def _moved(obs: Obstacles, velocity, t) -> Obstacles:
     return Obstacles(Capsule(c.a + shift, c.b + shift, c.radius), obs.mask, obs.spheres)
 
 
+def _truncated(carry, cut):
+    """The scan carry, a constant for reverse mode where `cut` (truncated backpropagation);
+    unchanged where cut is None."""
+    if cut is None:
+        return carry
+    return jax.tree.map(lambda c: jnp.where(cut, jax.lax.stop_gradient(c), c), carry)
+
+
 def _phase0(dmp: DMP, dtype):
     """The initial phase s = 1 at the shape of tau and alpha alone: the phase depends on
     nothing else, so the forcing term's basis functions are evaluated once per step for the
@@ -135,7 +143,11 @@ def _phase0(dmp: DMP, dtype):
 
 
 def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: ControlConfig,
-             goal_traj, obstacle_traj):
+             goal_traj, obstacle_traj, window: int | None = None):
+    """The rollout (`rollout`'s docstring). window: None, or (static) truncated
+    backpropagation: the state entering every step k * window (k >= 1) is a constant for the
+    gradient, so each window's loss terms are differentiated through that window only (the
+    forward values are unchanged)."""
     dtype = sc.goal.dtype
     obs = Obstacles(jax.tree.map(lambda v: jnp.asarray(v, dtype), sc.obstacles.capsules),
                     sc.obstacles.mask, sc.obstacles.spheres)
@@ -148,7 +160,9 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
         step_v = jnp.diff(mid, axis=0) / dt
         ov_traj = jnp.concatenate([step_v, step_v[-1:]], axis=0) if steps > 1 \
             else jnp.zeros_like(mid)
-    xs = {"t": times, "goal": goal_traj, "obs": obstacle_traj, "ov": ov_traj}
+    xs = {"t": times, "goal": goal_traj, "obs": obstacle_traj, "ov": ov_traj,
+          "cut": None if window is None else ((jnp.arange(steps) % window == 0)
+                                             & (jnp.arange(steps) > 0))}
     keep = jnp.exp(-config.goal_filter * dt) if config.goal_filter > 0 else 0.0
     if arm is None:
         return _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep)
@@ -162,7 +176,7 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
     goal0 = sc.goal if goal_traj is None else goal_traj[0]
 
     def body(carry, inp):
-        state, g_f = carry
+        state, g_f = _truncated(carry, inp["cut"])
         t = inp["t"]
         goal = sc.goal + t * sc.goal_velocity if inp["goal"] is None else inp["goal"]
         # Exact step of the first-order goal filter (keep = 0: the goal itself).
@@ -214,7 +228,7 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
     goal_c = split(sc.goal)
 
     def body(carry, inp):
-        state, g_f = carry
+        state, g_f = _truncated(carry, inp["cut"])
         t = inp["t"]
         goal = (tuple(goal_c[i] + t * gvel[i] for i in range(3)) if inp["goal"] is None
                 else split(inp["goal"]))
@@ -240,7 +254,7 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
 
 
 
-_rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config"))
+_rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config", "window"))
 
 
 def _check_gains(g) -> None:

@@ -56,9 +56,11 @@ __all__ = [
     "LossWeights",
     "Losses",
     "TuneResult",
+    "clip_by_robust_global_norm",
     "evaluate",
     "family_gains",
     "loss_terms",
+    "robust_global_norm",
     "tune",
 ]
 
@@ -67,6 +69,7 @@ TUNABLE = ("gamma", "beta", "distance_decay", "repulsion", "margin", "xi", "d_sa
 MIN_STEPS = 4  # the jerk term is a third difference of the positions
 PATH_FLOOR = 0.1  # m: the smallest straight distance the excess path length is relative to
 DECAY_START = 0.1  # 1/m: where a zero distance_decay starts its log (exp(-0.1 d) > 0.9, d < 1 m)
+MAX_NOT_FINITE = 20  # `tune` stops after this many non-finite gradients in a row
 
 
 @jax.tree_util.register_dataclass
@@ -263,17 +266,67 @@ def _readable(params) -> dict[str, np.ndarray]:
 # ------------------------------------------------------------------------------ tuning
 
 
+def robust_global_norm(tree) -> jax.Array:
+    """The global L2 norm of every leaf of `tree`, sqrt(sum of squares), computed by
+    scaling with the largest magnitude first: `optax.global_norm` squares the entries, which
+    overflows float32 above ~1.8e19 (a rollout's gradient reaches 1e23 near contacts) and makes
+    `optax.clip_by_global_norm` return exact zeros. Returns inf / NaN when a leaf has one."""
+    leaves = [jnp.asarray(v) for v in jax.tree.leaves(tree)]
+    if not leaves:
+        return jnp.zeros(())
+    big = leaves[0].dtype.type(0) + jnp.max(jnp.abs(leaves[0]))
+    for v in leaves[1:]:
+        big = jnp.maximum(big, jnp.max(jnp.abs(v)))
+    ok = jnp.isfinite(big) & (big > 0)
+    scale = jnp.where(ok, big, 1.0)
+    ssq = sum(jnp.sum(jnp.square(v / scale.astype(v.dtype))) for v in leaves)
+    return jnp.where(ok, scale * jnp.sqrt(ssq), big)  # 0 stays 0, inf and NaN propagate
+
+
+def clip_by_robust_global_norm(max_norm: float) -> optax.GradientTransformation:
+    """`optax.clip_by_global_norm` with `robust_global_norm`: updates whose global norm
+    exceeds `max_norm` are scaled to it (their direction kept), without overflow in float32."""
+    if not (np.isfinite(max_norm) and max_norm > 0):
+        raise ValueError(f"max_norm: expected a positive finite number, got {max_norm}")
+
+    def init(params):
+        del params
+        return optax.EmptyState()
+
+    def update(updates, state, params=None):
+        del params
+        norm = robust_global_norm(updates)
+        over = norm > max_norm
+        factor = jnp.where(over, max_norm / jnp.where(over, norm, 1.0), 1.0)
+        return jax.tree.map(lambda g: g * factor.astype(g.dtype), updates), state
+
+    return optax.GradientTransformation(init, update)
+
+
 class TuneResult(NamedTuple):
     """Outcome of `tune`.
 
     Attributes:
         gains: tuned Gains; tuned arrays have shape (F,) with F = n_families > 1, else ().
+            With `held_out`, the gains of the best held-out evaluation.
         dmp: the DMP with tuned K / D (K, D of shape (F, 1) per family), else the input DMP.
-        history: dict of (iterations,) arrays: loss, collision_rate, the loss terms, the tuned
-            values (gamma, beta, ...; (iterations, F) per family), seconds per step.
-        params: the log parameters, dict name -> (F,).
+        history: dict of (iterations run,) arrays: loss, collision_rate, the loss terms, the
+            tuned values (gamma, beta, ...; (iterations, F) per family) before each step,
+            seconds per step; grad_norm (the gradient's global norm before clipping, w.r.t.
+            the log parameters), skipped (the gradient was not finite: no update),
+            zero_update (a finite, non-zero gradient gave an all-zero update: the optimiser
+            froze), state_finite (the optimiser state after the step); with `held_out`,
+            held_out_loss and held_out_collision_rate after the step (NaN between
+            evaluations).
+        params: the log parameters, dict name -> (F,) (those of `gains`).
         compile_s: seconds of the first step (tracing + compilation + one step).
         compiles: number of compiled versions of the update step (1: no recompiles).
+        best_iteration: the number of steps that led to `gains` (all of them without
+            `held_out`; with it, those of the best held-out loss, 0 if the start was best).
+        stopped: why the loop ended: "iterations", "early stopping" (no held-out
+            improvement for `patience` evaluations), "not finite" (20 non-finite gradients
+            in a row, or a non-finite optimiser state).
+        held_out_start: with `held_out`, {"loss", "collision_rate"} of the starting gains.
     """
 
     gains: Gains
@@ -282,6 +335,9 @@ class TuneResult(NamedTuple):
     params: dict
     compile_s: float
     compiles: int
+    best_iteration: int = 0
+    stopped: str = "iterations"
+    held_out_start: dict | None = None
 
 
 def _check_sampled(dmp, gains, steps, dt, config, weights):
@@ -314,38 +370,97 @@ def _draw(scenarios, key, batch_size):
         jnp.take(family, idx)
 
 
+def _scene_pool(name, scenarios, dmp, gains, steps, dt, arm, config, weights, n_families):
+    """(Scenario, family (B,) int32) from what `evaluate` accepts: a Scenario, or
+    (Scenario, ScenarioInfo or None); family zeros unless n_families > 1."""
+    if isinstance(scenarios, Scenario):
+        sc0, info0 = scenarios, None
+    elif isinstance(scenarios, tuple) and len(scenarios) == 2:
+        sc0, info0 = scenarios
+    else:
+        raise TypeError(f"{name}: expected a Scenario, (Scenario, ScenarioInfo) or a sampler "
+                        f"key -> (Scenario, ScenarioInfo), got {type(scenarios).__name__}")
+    if not isinstance(sc0, Scenario):
+        raise TypeError(f"{name}: expected a jaxdmp.Scenario, got {type(sc0).__name__}")
+    steps, dt = _check_steps_dt(dmp, gains, sc0, steps, dt, arm, config, weights)
+    sc0 = _without_empty_world(sc0)
+    n = sc0.goal.shape[0]
+    if n_families > 1:
+        if info0 is None:
+            raise ValueError(f"{name}: n_families > 1 needs a ScenarioInfo with the family "
+                             "of each scene")
+        fam = np.asarray(info0.family)
+        if fam.size and (fam.max() >= n_families or fam.min() < 0):
+            raise ValueError(f"{name}: family indices must lie in [0, {n_families}), got "
+                             f"[{fam.min()}, {fam.max()}]")
+    else:
+        fam = np.zeros(n, np.int32)
+    return (sc0, jnp.asarray(fam, jnp.int32)), steps, dt
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [v for v in jax.tree.leaves(tree)
+              if jnp.issubdtype(jnp.result_type(v), jnp.inexact)]
+    out = jnp.array(True)
+    for v in leaves:
+        out = out & jnp.all(jnp.isfinite(v))
+    return out
+
+
 def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, arm=None,
          config: ControlConfig = ControlConfig(), gains: Gains | None = None,
          params: Sequence[str] = ("gamma", "beta"), weights: LossWeights = LossWeights(),
          optimizer: optax.GradientTransformation | None = None, batch_size: int | None = None,
-         n_families: int = 1, seed: int = 0, progress: bool = True) -> TuneResult:
+         n_families: int = 1, seed: int = 0, clip_norm: float | None = 1.0,
+         window: int | None = None, held_out=None, eval_every: int = 10,
+         patience: int | None = None, progress: bool = True) -> TuneResult:
     """Gradient descent on the gains over mini-batches of (training) scenarios.
 
     Args:
         dmp: the DMP (its K / D are tuned when "K" / "D" are in `params`).
-        scenarios: either a training pool, a tuple (Scenario, ScenarioInfo) (e.g.
-            `point_scenarios(..., split="train")`), from which `batch_size` scenes are drawn
-            each step; or a traceable sampler key -> (Scenario, ScenarioInfo) (e.g.
-            `functools.partial(sample_point, batch=64, family="mixed")`), called with a
-            fresh key of the *train* split each step (`split_key(seed, "train", "mixed")`).
+        scenarios: a training pool, as `evaluate` takes it: a Scenario, or (Scenario,
+            ScenarioInfo) (e.g. `point_scenarios(..., split="train")`), from which
+            `batch_size` scenes are drawn each step; or a traceable sampler key -> (Scenario,
+            ScenarioInfo) (e.g. `functools.partial(sample_point, batch=64, family="mixed")`),
+            called with a fresh key of the *train* split each step
+            (`split_key(seed, "train", "mixed")`).
         steps, dt: rollout length (static) and step, s.
-        iterations: optimisation steps.
+        iterations: optimisation steps (at most: see `patience`).
         arm: None for free points, or the arm of the scenarios.
         config: ControlConfig (static).
         gains: starting Gains (default `jaxdmp.gains()`: the seed's gamma = 35).
         params: names from TUNABLE to optimise (log parametrised).
         weights: LossWeights.
-        optimizer: any optax transformation (default `optax.adam(3e-2)`), wrapped in
-            `optax.apply_if_finite` (a non-finite step is skipped).
+        optimizer: any optax transformation (default `optax.adam(3e-2)`). It receives the
+            gradient clipped to `clip_norm`, and the whole is wrapped in
+            `optax.apply_if_finite`: a non-finite gradient is skipped (and counted in
+            `history["skipped"]`), never applied.
         batch_size: mini-batch size drawn from a pool (None: the whole pool).
         n_families: number of gain sets; scene b uses set `ScenarioInfo.family[b]`
             (indices must be < n_families; 1: one set for all).
         seed: seeds the mini-batch keys (train split).
+        clip_norm: the gradient (w.r.t. the log parameters) is scaled to this global norm
+            where it is larger (`clip_by_robust_global_norm`; None: no clipping). Why: near
+            contacts and over long horizons the gradient reaches 1e9-1e23, which squared in
+            float32 overflows Adam's second moment and freezes every later update at 0.
+        window: None, or truncated backpropagation through time: the rollout's state entering
+            every `window`-th step is a constant for the gradient (each window's loss terms
+            are differentiated through that window only). A remedy for long horizons, whose
+            full gradient grows with the horizon and is dominated by chaotic sensitivity.
+        held_out: None, or held-out scenes (a Scenario or (Scenario, ScenarioInfo), their
+            families as for `scenarios`) evaluated before the first step, after every
+            `eval_every`-th and after the last; the returned gains are those of the best
+            held-out loss (the starting gains included).
+        eval_every: iterations between held-out evaluations.
+        patience: None, or stop when `patience` held-out evaluations in a row did not improve
+            the best held-out loss (early stopping; needs `held_out`).
         progress: show a tqdm bar.
 
     Returns:
-        TuneResult.
+        TuneResult (warns when updates were skipped or froze).
     """
+    import warnings
+
     from jaxdmp.control import gains as make_gains
 
     if isinstance(params, str) or not isinstance(params, Sequence):
@@ -357,34 +472,42 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
     iterations = _checks.as_int("iterations", iterations, minimum=1)
     n_families = _checks.as_int("n_families", n_families, minimum=1)
     seed = _checks.as_int("seed", seed)
+    eval_every = _checks.as_int("eval_every", eval_every, minimum=1)
     if batch_size is not None:
         batch_size = _checks.as_int("batch_size", batch_size, minimum=1)
+    if window is not None:
+        window = _checks.as_int("window", window, minimum=1)
+    if patience is not None:
+        patience = _checks.as_int("patience", patience, minimum=1)
+        if held_out is None:
+            raise ValueError("patience: early stopping needs held_out scenes")
+    if clip_norm is not None:
+        clip_norm = _checks.as_scalar("clip_norm", clip_norm, positive=True)
     if optimizer is not None and not isinstance(optimizer, optax.GradientTransformation):
         raise TypeError(f"optimizer: expected an optax.GradientTransformation, got "
                         f"{type(optimizer).__name__}")
     if not isinstance(dmp, DMP):
         raise TypeError(f"dmp: expected a jaxdmp.DMP, got {type(dmp).__name__}")
     gains = make_gains(dtype=dmp.dtype) if gains is None else gains
-    if not callable(scenarios):
-        if not (isinstance(scenarios, tuple) and len(scenarios) == 2):
-            raise TypeError("scenarios: expected (Scenario, ScenarioInfo) or a sampler "
-                            f"key -> (Scenario, ScenarioInfo), got {type(scenarios).__name__}")
-        sc0, info0 = scenarios
-        steps, dt = _check_steps_dt(dmp, gains, sc0, steps, dt, arm, config, weights)
-        sc0 = _without_empty_world(sc0)
-        fam = np.asarray(info0.family) if n_families > 1 else np.zeros(
-            sc0.goal.shape[0], np.int32)
-        if fam.size and (fam.max() >= n_families or fam.min() < 0):
-            raise ValueError(f"scenarios: family indices must lie in [0, {n_families}), got "
-                             f"[{fam.min()}, {fam.max()}]")
-        pool = (sc0, jnp.asarray(fam, jnp.int32))
-    else:
+    if callable(scenarios) and not isinstance(scenarios, Scenario):
         steps, dt = _check_sampled(dmp, gains, steps, dt, config, weights)
         pool = None
+    else:
+        pool, steps, dt = _scene_pool("scenarios", scenarios, dmp, gains, steps, dt, arm,
+                                      config, weights, n_families)
+    held = None
+    if held_out is not None:
+        held, _, _ = _scene_pool("held_out", held_out, dmp, gains, steps, dt, arm, config,
+                                 weights, n_families)
     dtype = dmp.dtype
     gains = jax.tree.map(lambda v: jnp.asarray(v, dtype), gains)
     theta = _start_params(gains, dmp, tuple(params), n_families)
-    opt = optax.apply_if_finite(optimizer or optax.adam(3e-2), max_consecutive_errors=20)
+    inner = optimizer or optax.adam(3e-2)
+    if clip_norm is not None:
+        inner = optax.chain(clip_by_robust_global_norm(clip_norm), inner)
+    # Never give up on skipping: a non-finite update is not applied however many come in a
+    # row (the loop stops after MAX_NOT_FINITE of them instead).
+    opt = optax.apply_if_finite(inner, max_consecutive_errors=2**30)
     state = opt.init(theta)
     multi = n_families > 1
     arm_dims = 0 if arm is None else 1
@@ -392,7 +515,7 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
     def objective(theta, sc, family):
         fam = family if multi else jnp.zeros_like(family)
         g, d = _apply(theta, gains, dmp, fam, arm_dims)
-        tr = _rollout(arm, d, g, sc, steps, dt, config, None, None)
+        tr = _rollout(arm, d, g, sc, steps, dt, config, None, None, window)
         terms = _loss_terms(tr, sc, dt, weights)
         aux = {k: jnp.mean(v) for k, v in terms._asdict().items() if k != "min_clearance"}
         aux["collision_rate"] = jnp.mean((terms.min_clearance < 0).astype(dtype))
@@ -403,7 +526,25 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
         sc, family = _draw(scenarios if pool is None else pool, key, batch_size)
         (loss, aux), grads = jax.value_and_grad(objective, has_aux=True)(theta, sc, family)
         updates, state = opt.update(grads, state, theta)
+        norm = robust_global_norm(grads)
+        finite = jnp.isfinite(norm)
+        aux["grad_norm"] = norm
+        aux["skipped"] = ~finite
+        frozen = jnp.array(True)
+        for u in jax.tree.leaves(updates):
+            frozen = frozen & jnp.all(u == 0)
+        aux["zero_update"] = frozen & finite & (norm > 0)
+        aux["state_finite"] = _all_finite(state)
         return optax.apply_updates(theta, updates), state, loss, aux
+
+    @jax.jit
+    def evaluate_held(theta, pool):
+        sc, family = pool
+        fam = family if multi else jnp.zeros_like(family)
+        g, d = _apply(theta, gains, dmp, fam, arm_dims)
+        terms = _loss_terms(_rollout(arm, d, g, sc, steps, dt, config, None, None), sc, dt,
+                            weights)
+        return jnp.mean(terms.total), jnp.mean((terms.min_clearance < 0).astype(dtype))
 
     base_key = split_key(seed, "train", "mixed")
     rows: list[dict] = []
@@ -413,24 +554,69 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
 
         bar = tqdm(bar, desc="tune", unit="step")
     compile_s = 0.0
+    best = (np.inf, theta, 0)  # held-out loss, parameters, iteration
+    since_best, not_finite, stopped = 0, 0, "iterations"
+    nan = float("nan")
+
+    def held_row(theta, n_steps):
+        nonlocal best, since_best
+        h_loss, h_rate = (float(v) for v in evaluate_held(theta, held))
+        if h_loss < best[0]:
+            best, since_best = (h_loss, theta, n_steps), 0
+        else:
+            since_best += 1
+        return {"held_out_loss": h_loss, "held_out_collision_rate": h_rate}
+
+    start_row = None
+    if held is not None:
+        start_row = held_row(theta, 0)  # the starting gains compete too
     for i in bar:
-        t0 = time.perf_counter()
         values = _readable(theta)
+        t0 = time.perf_counter()
         theta, state, loss, aux = update(theta, state, jax.random.fold_in(base_key, i),
                                          pool)
         loss = float(loss)
         dt_step = time.perf_counter() - t0
         if i == 0:
             compile_s = dt_step
-        row = {"loss": loss, **{k: float(v) for k, v in aux.items() if k != "total"},
+        row = {"loss": loss, **{k: (bool(v) if jnp.result_type(v) == jnp.bool_ else float(v))
+                                for k, v in aux.items() if k != "total"},
                **{k: v.copy() for k, v in values.items()}, "seconds": dt_step}
+        not_finite = not_finite + 1 if row["skipped"] else 0
+        if not_finite >= MAX_NOT_FINITE or not row["state_finite"]:
+            stopped = "not finite"
+        if held is not None:
+            due = (i + 1) % eval_every == 0 or i + 1 == iterations or stopped != "iterations"
+            row.update(held_row(theta, i + 1) if due else
+                       {"held_out_loss": nan, "held_out_collision_rate": nan})
+            if patience is not None and since_best >= patience and stopped == "iterations":
+                stopped = "early stopping"
         rows.append(row)
         if progress:
             bar.set_postfix(loss=f"{loss:.3f}", collisions=f"{row['collision_rate']:.2f}")
+        if stopped != "iterations":
+            break
+    last = len(rows)
     history = {k: np.stack([np.asarray(r[k]) for r in rows]) for k in rows[0]}
     if not multi:
         history = {k: v.reshape(v.shape[0]) if v.ndim == 2 and v.shape[1] == 1 else v
                    for k, v in history.items()}
+    n_skipped, n_frozen = int(np.sum(history["skipped"])), int(np.sum(history["zero_update"]))
+    if n_skipped:
+        warnings.warn(f"tune: {n_skipped} of {last} updates skipped (non-finite gradient)",
+                      RuntimeWarning, stacklevel=2)
+    if n_frozen:
+        warnings.warn(f"tune: {n_frozen} of {last} finite, non-zero gradients gave an all-zero "
+                      "update (the optimiser state over- or underflowed; try clip_norm)",
+                      RuntimeWarning, stacklevel=2)
+    if stopped == "not finite":
+        warnings.warn(f"tune: stopped after {last} steps: "
+                      + ("the optimiser state is not finite" if not rows[-1]["state_finite"]
+                         else f"{MAX_NOT_FINITE} non-finite gradients in a row"),
+                      RuntimeWarning, stacklevel=2)
+    best_iteration = last
+    if held is not None:
+        _, theta, best_iteration = best
     final = _readable(theta)
     squeeze = (lambda v: v[0]) if not multi else (lambda v: v)
     tuned = dataclasses.replace(gains, **{n: jnp.asarray(squeeze(v), dtype)
@@ -445,7 +631,10 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
             d = jnp.broadcast_to(d, (n_families,)).reshape(n_families, 1)
         out_dmp = dataclasses.replace(dmp, K=k, D=d)
     return TuneResult(tuned, out_dmp, history, {n: np.asarray(p) for n, p in theta.items()},
-                      compile_s, int(update._cache_size()))
+                      compile_s, int(update._cache_size()), best_iteration, stopped,
+                      None if start_row is None else {
+                          "loss": start_row["held_out_loss"],
+                          "collision_rate": start_row["held_out_collision_rate"]})
 
 
 # --------------------------------------------------------------------------- evaluation

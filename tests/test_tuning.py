@@ -342,3 +342,146 @@ def test_arm_gradients_match_finite_differences():
     print("\narm: loss", float(value), "grad", np.asarray(grad), "central FD", fd)
     assert np.all(np.abs(np.asarray(grad)) > 1e-8)
     np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-9)
+
+
+# ------------------------------------------------------------ tuning that says what it did
+
+
+def test_robust_clipping_against_float64_reference():
+    """Gradients of 1e23 in float32 (a rollout near contact): optax's own clip squares them,
+    overflows and returns zeros; the robust clip returns g / |g| * max_norm, as NumPy in
+    float64 computes it, and Adam behind it keeps moving."""
+    g = {"a": jnp.array([3e23, -4e23], F32), "b": jnp.array([1e22], F32)}
+    ref = {k: np.asarray(v, np.float64) for k, v in g.items()}
+    norm = np.sqrt(sum(np.sum(v * v) for v in ref.values()))
+    assert float(T.robust_global_norm(g)) == pytest.approx(norm, rel=1e-6)
+    clipped, _ = T.clip_by_robust_global_norm(2.0).update(g, optax_empty())
+    for k in g:
+        np.testing.assert_allclose(np.asarray(clipped[k]), 2.0 * ref[k] / norm, rtol=1e-6)
+    small = {"a": jnp.array([0.3, -0.4], F32)}  # under the norm: unchanged
+    np.testing.assert_array_equal(
+        T.clip_by_robust_global_norm(2.0).update(small, optax_empty())[0]["a"], small["a"])
+    assert float(T.robust_global_norm({"a": jnp.zeros(3, F32)})) == 0.0
+    assert np.isinf(float(T.robust_global_norm({"a": jnp.array([1.0, np.inf], F32)})))
+    import optax
+
+    plain = optax.adam(1e-2)
+    ours = optax.chain(T.clip_by_robust_global_norm(1.0), optax.adam(1e-2))
+    params = {"a": jnp.zeros(2, F32), "b": jnp.zeros(1, F32)}
+    for opt, moves in ((plain, False), (ours, True)):
+        state = opt.init(params)
+        for _ in range(3):
+            upd, state = opt.update(g, state, params)
+        leaves = np.concatenate([np.asarray(v) for v in jax.tree.leaves(upd)])
+        assert np.all(np.isfinite(leaves))
+        # Adam's first steps move each entry by ~lr against the sign of its gradient.
+        assert np.any(leaves != 0) == moves, opt
+
+
+def optax_empty():
+    import optax
+
+    return optax.EmptyState()
+
+
+@pytest.fixture(scope="module")
+def small_pool():
+    """32 point scenes, 60 steps: a short rollout to exercise tune's bookkeeping."""
+    return (S.point_scenarios(32, seed=4, split="train", spec=SPHERES, dtype=F32),
+            S.point_scenarios(16, seed=4, split="test", spec=SPHERES, dtype=F32))
+
+
+def test_tune_reports_frozen_and_non_finite_state(small_pool):
+    import optax
+
+    train, _ = small_pool
+    dmp = jaxdmp.dmp_params(dim=3, dtype=F32)
+    start = gains(gamma=500.0, dtype=F32)
+    # An optimiser that outputs zeros for a finite gradient: the freeze the history must show.
+    with pytest.warns(RuntimeWarning, match="all-zero update"):
+        res = T.tune(dmp, train[0], 60, 0.02, iterations=3, gains=start, progress=False,
+                     optimizer=optax.scale(0.0))
+    assert res.history["zero_update"].tolist() == [True] * 3
+    assert np.all(res.history["grad_norm"] > 0) and not np.any(res.history["skipped"])
+    assert float(res.gains.gamma) == pytest.approx(500.0, rel=1e-6)  # nothing moved
+
+    def overflowing():  # a state that turns infinite at the first update
+        def init(p):
+            return jnp.ones((), F32)
+
+        def update(u, s, p=None):
+            return u, s * jnp.asarray(np.inf, F32)
+
+        return optax.GradientTransformation(init, update)
+
+    with pytest.warns(RuntimeWarning, match="optimiser state is not finite"):
+        res = T.tune(dmp, train, 60, 0.02, iterations=5, gains=start, progress=False,
+                     optimizer=overflowing())
+    assert res.stopped == "not finite" and len(res.history["loss"]) == 1
+
+
+def test_early_stopping_returns_the_best_held_out_gains(small_pool):
+    """Gradient *ascent* makes every held-out evaluation worse than the start: with patience
+    2 the loop stops after two evaluations and returns the starting gains."""
+    import optax
+
+    train, test = small_pool
+    dmp = jaxdmp.dmp_params(dim=3, dtype=F32)
+    start = gains(gamma=200.0, beta=2.0, dtype=F32)
+    res = T.tune(dmp, train, 60, 0.02, iterations=30, gains=start, progress=False,
+                 optimizer=optax.sgd(-0.3), held_out=test, eval_every=2, patience=2)
+    assert res.stopped == "early stopping" and len(res.history["loss"]) == 4
+    assert res.best_iteration == 0
+    assert float(res.gains.gamma) == pytest.approx(200.0, rel=1e-6)
+    h = res.history["held_out_loss"]
+    assert np.isnan(h[0]) and np.isnan(h[2]) and np.all(np.isfinite(h[[1, 3]]))
+    start_eval = T.evaluate(start, dmp, test, 60, 0.02)
+    assert res.held_out_start["loss"] == pytest.approx(start_eval.loss, rel=1e-5)
+    assert np.all(h[[1, 3]] > start_eval.loss)
+
+
+def test_truncated_backpropagation_matches_resumed_finite_differences():
+    """window = w: the gradient of the final position through the last window only. The
+    reference: the rollout's state at the last cut, resumed by `dmp_rollout` (an independent
+    integrator) with K +- h, central differences; and without a window, the full gradient."""
+    from jaxdmp.rollout import _rollout
+
+    f64 = jnp.float64
+    dmp = jaxdmp.dmp_params(dim=3, dtype=f64)
+    start, goal = np.array([0.1, -0.2, 0.3]), np.array([0.6, 0.4, 0.1])
+    sc = jaxdmp.scenario(start[None], goal[None], jaxdmp.obstacles(
+        jaxdmp.sphere(np.zeros((1, 1, 3)), np.zeros((1, 1))), np.zeros((1, 1), bool)))
+    steps, dt, w = 50, 0.01, 20  # cuts before steps 20 and 40: the last window is 10 steps
+    weight = np.array([1.0, -2.0, 0.5])
+
+    def final(k, window):
+        d = dataclasses.replace(dmp, K=k)  # D fixed: K alone enters the steps
+        tr = _rollout(None, d, gains(dtype=f64), sc, steps, dt, ControlConfig(), None, None,
+                      window)
+        return jnp.sum(tr.x[-1, 0] * weight), tr
+
+    k0 = float(dmp.K)
+    tr = final(k0, None)[1]
+    grad_w = float(jax.jit(jax.grad(lambda k: final(k, w)[0]))(k0))
+    grad_full = float(jax.jit(jax.grad(lambda k: final(k, None)[0]))(k0))
+    cut = 40  # the state entering step 40 is the one after step 39
+    s_cut = float(np.exp(-float(dmp.alpha) * cut * dt / float(dmp.tau)))
+
+    def resumed(k, n, x, v, s):
+        d = dataclasses.replace(dmp, K=k)
+        out = jaxdmp.dmp_rollout(d, x, goal, dt, n, v0=v, s0=s, x_start=start)
+        return float(np.sum(np.asarray(out.x[-1]) * weight))
+
+    h = 1e-4
+    x_c, v_c = np.asarray(tr.x[cut - 1, 0]), np.asarray(tr.v[cut - 1, 0])
+    fd_w = (resumed(k0 + h, steps - cut, x_c, v_c, s_cut)
+            - resumed(k0 - h, steps - cut, x_c, v_c, s_cut)) / (2 * h)
+    fd_full = (resumed(k0 + h, steps, start, np.zeros(3), 1.0)
+               - resumed(k0 - h, steps, start, np.zeros(3), 1.0)) / (2 * h)
+    print(f"\ntruncated {grad_w:.6e} (resumed FD {fd_w:.6e}); full {grad_full:.6e} "
+          f"(FD {fd_full:.6e})")
+    assert grad_w == pytest.approx(fd_w, rel=1e-6)
+    assert grad_full == pytest.approx(fd_full, rel=1e-6)
+    assert abs(grad_w - grad_full) > 1e-3 * abs(grad_full)  # the truncation is real
+    # The forward values do not change.
+    np.testing.assert_array_equal(final(k0, w)[1].x, tr.x)
