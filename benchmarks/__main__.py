@@ -2,10 +2,10 @@
 
     python -m benchmarks [--quick] [--out DIR] [--only NAME ...]
 
-Runs geometry, fk, table1, controller, rollouts, codegen, scaling, mujoco_loop and avoidance (or the
-ones named with --only), in this order, in this process (table1, controller and mujoco_loop start
-subprocesses of their own for process settings),
-and writes into DIR (default benchmarks/results/):
+Runs geometry, boxes, fk, table1, controller, rollouts, codegen, scaling, mujoco_loop and
+avoidance (or the ones named with --only), in this order, in this process (table1, controller
+and mujoco_loop start subprocesses of their own for process settings), and writes into DIR
+(default benchmarks/results/):
     results.json  every figure, with the environment header (CPU, versions, float precision,
                   threads, load average) per benchmark and for the run;
     results.md    the markdown tables;
@@ -23,7 +23,7 @@ import sys
 import time
 import traceback
 
-NAMES = ("geometry", "fk", "table1", "controller", "rollouts", "codegen", "scaling",
+NAMES = ("geometry", "boxes", "fk", "table1", "controller", "rollouts", "codegen", "scaling",
          "mujoco_loop", "avoidance")
 
 
@@ -37,6 +37,21 @@ def _geometry(quick, out):
           f"{res['max_abs_diff_vs_numpy_m']:.2e} m; single pair "
           f"{res['single_pair_us_jitted']:.1f} us jitted, "
           f"{res['single_pair_us_public_api']:.1f} us public API"]
+    return res, "\n".join(md)
+
+
+def _boxes(quick, out):
+    from benchmarks import boxes, timing
+
+    res = boxes.main(quick=quick)
+    md = [f"### Capsule-box signed distance: all pairs of links (B, 7) x boxes (B, 16), "
+          f"{res['pairs']} pairs", "",
+          timing.table(res["rows"], ["impl", "ms", "ns_per_pair", "compile_s"])]
+    if "speed-up vs coal" in res:
+        md += ["", f"speed-up vs coal called per pair: {res['speed-up vs coal']:.0f}x; on "
+               f"{res['coal pairs']} pairs, max |d - coal| where apart "
+               f"{res['max |d - coal| apart (float32) m']:.1e} m (float32 against float64), "
+               f"sign agreement {res['sign agreement']:.3f}"]
     return res, "\n".join(md)
 
 
@@ -103,7 +118,8 @@ def _avoidance(quick, out):
     return res, avoidance.markdown(res)
 
 
-RUNNERS = {"geometry": _geometry, "fk": _fk, "table1": _table1, "controller": _controller,
+RUNNERS = {"geometry": _geometry, "boxes": _boxes, "fk": _fk, "table1": _table1,
+           "controller": _controller,
            "rollouts": _rollouts, "codegen": _codegen, "scaling": _scaling,
            "mujoco_loop": _mujoco_loop, "avoidance": _avoidance}
 

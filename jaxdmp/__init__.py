@@ -3,7 +3,7 @@
 Public names are re-exported here; each lives in a module of its own (see README).
 """
 
-from jaxdmp import metrics, scene_report  # namespaces: jaxdmp.metrics.reached, ...
+from jaxdmp import boxes, metrics, scene_report  # namespaces: jaxdmp.metrics.reached, ...
 from jaxdmp.arm import (
     Arm,
     ArmKinematics,
@@ -166,6 +166,7 @@ __all__ = [
     "family_gains",
     "loss_terms",
     "tune",
+    "boxes",
     "metrics",
     "scene_report",
 ]

@@ -1,0 +1,94 @@
+"""Capsule-box signed distance: ns per pair, jaxdmp against coal, in one process.
+
+Run: `python -m benchmarks.boxes [--quick]`. All pairs of links (B, 7) x oriented boxes
+(B, 16), B = 1024, float32, jitted (`jaxdmp.boxes.capsule_box_separation` with witnesses),
+compile time apart; coal 3 (`coal.distance`, C++ GJK/EPA, float64) called per pair from Python
+on 2000 of the pairs (its per-call Python overhead included: that is how a Python user calls
+it), and the largest difference on the pairs apart (coal's penetration depth is a translation
+depth, jaxdmp's the deepest axis point's: compared only for their sign).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import jax
+import numpy as np
+
+import jaxdmp
+from benchmarks import timing
+from jaxdmp import boxes
+
+
+def scene(B=1024, L=7, O=16, seed=0, dtype=np.float32):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-1, 1, (B, L, 3)).astype(dtype)
+    b = (a + rng.normal(0, 0.2, (B, L, 3))).astype(dtype)
+    r = np.full((B, L), 0.05, dtype)
+    c = rng.uniform(-1, 1, (B, O, 3)).astype(dtype)
+    q, _ = np.linalg.qr(rng.normal(size=(B, O, 3, 3)))
+    rot = (q * np.sign(np.linalg.det(q))[..., None, None]).astype(dtype)
+    h = rng.uniform(0.02, 0.3, (B, O, 3)).astype(dtype)
+    return a, b, r, c, rot, h
+
+
+def _coal_pair(coal, a, b, r, c, rot, h):
+    from benchmarks.scaling import _coal_shape  # a capsule (or sphere) as coal places it
+
+    shape, tf = _coal_shape(coal, a, b, r)
+    box_tf = coal.Transform3s()
+    box_tf.setTranslation(np.asarray(c, np.float64))
+    box_tf.setRotation(np.asarray(rot, np.float64))
+    return shape, tf, coal.Box(*(2.0 * np.asarray(h, np.float64))), box_tf
+
+
+def main(quick: bool = False) -> dict:
+    B = 64 if quick else 1024
+    a, b, r, c, rot, h = scene(B)
+    L, O = a.shape[1], c.shape[1]
+    caps = jaxdmp.Capsule(a[:, :, None], b[:, :, None], r[:, :, None])
+    bx = boxes.Box(c[:, None], rot[:, None], h[:, None])
+
+    fn = jax.jit(boxes.capsule_box_separation)  # the public call, jitted at the top
+    t = timing.compile_and_time(fn, caps, bx, repeats=10 if quick else 20)
+    n_pairs = B * L * O
+    got = np.asarray(boxes.capsule_box_separation(caps, bx).distance)
+    rows = [{"impl": "jaxdmp (jit, float32, all pairs)", "ms": 1e3 * t["median_s"],
+             "ns_per_pair": 1e9 * t["median_s"] / n_pairs, "compile_s": t["compile_s"]}]
+    out = {"pairs": n_pairs, "rows": rows}
+    try:
+        import coal
+    except ImportError:
+        out["coal"] = "not installed"
+        return out
+    rng = np.random.default_rng(1)
+    k = 200 if quick else 2000
+    idx = [tuple(rng.integers(0, n) for n in (B, L, O)) for _ in range(k)]
+    shapes = [_coal_pair(coal, a[i, j], b[i, j], r[i, j], c[i, o], rot[i, o], h[i, o])
+              for i, j, o in idx]
+    req = coal.DistanceRequest()
+    req.enable_signed_distance = True
+    res = coal.DistanceResult()
+
+    def one(s1, t1, s2, t2):  # a DistanceResult keeps the minimum over calls: clear it
+        res.clear()
+        return coal.distance(s1, t1, s2, t2, req, res)
+
+    t0 = time.perf_counter()
+    ref = np.array([one(*s) for s in shapes])
+    per = (time.perf_counter() - t0) / k
+    ours = np.array([got[i, j, o] for i, j, o in idx])
+    apart = ref > 0
+    rows.append({"impl": "coal 3 coal.distance (per pair, float64)", "ms": 1e3 * per * n_pairs,
+                 "ns_per_pair": 1e9 * per, "compile_s": 0.0})
+    out.update({"coal pairs": k, "max |d - coal| apart (float32) m":
+                float(np.max(np.abs(ours[apart] - ref[apart]))),
+                "sign agreement": float(np.mean((ours < 0) == (ref < 0))),
+                "speed-up vs coal": per / (t["median_s"] / n_pairs)})
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(main("--quick" in sys.argv), indent=1))
