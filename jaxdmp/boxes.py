@@ -97,6 +97,20 @@ def _sdf(x, h, tiny):
     return outside + jnp.minimum(jnp.max(q, axis=-1), 0.0)
 
 
+# Batcher's odd-even merge network for 8 keys (19 compare-exchanges): element-wise min / max
+# on the whole batch, where XLA:CPU's sort runs a comparator loop per row.
+_NETWORK8 = ((0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (1, 2), (5, 6),
+             (0, 4), (1, 5), (2, 6), (3, 7), (2, 4), (3, 5), (1, 2), (3, 4), (5, 6))
+
+
+def _sort8(v):
+    """(..., 8) sorted ascending along the last axis (a sorting network)."""
+    keys = [v[..., i] for i in range(8)]
+    for i, j in _NETWORK8:
+        keys[i], keys[j] = jnp.minimum(keys[i], keys[j]), jnp.maximum(keys[i], keys[j])
+    return jnp.stack(keys, axis=-1)
+
+
 def _candidates(p, d, h, tiny):
     """(..., K) candidate parameters t in [0, 1] (module docstring)."""
     p, d, h = p[..., None, :], d[..., None, :], h[..., None, :]
@@ -105,7 +119,7 @@ def _candidates(p, d, h, tiny):
     hi = _safe_div(h - p, d, tiny)[..., 0, :]
     ends = jnp.zeros_like(lo[..., :2]).at[..., 1].set(1.0)
     breaks = jnp.clip(jnp.concatenate([ends, lo, hi], axis=-1), 0.0, 1.0)  # (..., 8)
-    knots = jnp.sort(breaks, axis=-1)
+    knots = _sort8(breaks)
     t0, t1 = knots[..., :-1], knots[..., 1:]  # the 7 pieces
     mid = 0.5 * (t0 + t1)
     x_mid = p + mid[..., None] * d  # (..., 7, 3)

@@ -448,20 +448,26 @@ def _tune_builtin(args) -> int:
     config = ControlConfig(avoidance="push")
     before = tuning.evaluate(start, dmp, held, steps, dt, arm=arm, config=config)
     iterations = args.steps or (10 if args.quick else 50)
+    # Held-out evaluation every tenth of the run, early stopping after three without progress:
+    # the gains kept are the best held-out ones (the start included).
     res = tuning.tune(dmp, train, steps, dt, iterations=iterations, arm=arm, config=config,
-                      gains=start, params=params)
+                      gains=start, params=params, held_out=held,
+                      eval_every=max(1, iterations // 10), patience=3)
     after = tuning.evaluate(res.gains, dmp, held, steps, dt, arm=arm, config=config)
     tuned = {k: float(np.asarray(getattr(res.gains, k))) for k in
              ("gamma", "beta", "distance_decay", "repulsion", "margin")}
     record = {"source": f"jaxdmp tune --steps {iterations}{' --arm' if args.arm else ''} "
                         f"({'Gen3' if args.arm else 'free-point'} scenarios, held-out loss "
-                        f"{before.loss:.4g} -> {after.loss:.4g})",
+                        f"{before.loss:.4g} -> {after.loss:.4g}, best after "
+                        f"{res.best_iteration} steps, stopped: {res.stopped})",
               "gains": tuned, "config": {"avoidance": "push"},
               "held_out": {"before": {"loss": before.loss,
                                       "collision_rate": before.collision_rate},
                            "after": {"loss": after.loss, "collision_rate": after.collision_rate}}}
     (out / "tuned_gains.json").write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    plots.plot_curve(tuning.history_curves(res.history), units={"gamma": "", "beta": "1/rad"},
+    plots.plot_curve(tuning.history_curves(res.history, ("loss", "collision_rate", "grad_norm",
+                                                         "gamma", "beta")),
+                     units={"gamma": "", "beta": "1/rad"}, logy=("grad_norm",),
                      title="jaxdmp tune: training history", save=out / "tuning_curve.png")
     print(json.dumps(record, indent=2))
     print(f"\nwrote tuned_gains.json and tuning_curve.png to {out.resolve()} (copy the JSON to "

@@ -177,3 +177,14 @@ def test_broadcasting_and_validation():
         B.box(np.array([0.0, np.nan, 0.0]), np.ones(3))
     with pytest.raises(TypeError, match="box"):
         B.capsule_box_separation(caps, "box")
+
+
+def test_sorting_network_sorts_every_input():
+    """The 0-1 principle: a comparator network that sorts all 2^8 binary inputs sorts every
+    input; and random keys against NumPy's sort."""
+    import itertools
+
+    bins = np.array(list(itertools.product([0.0, 1.0], repeat=8)))
+    np.testing.assert_array_equal(B._sort8(jnp.asarray(bins)), np.sort(bins, -1))
+    keys = RNG.normal(size=(500, 8))
+    np.testing.assert_array_equal(B._sort8(jnp.asarray(keys)), np.sort(keys, -1))
