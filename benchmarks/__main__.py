@@ -52,6 +52,13 @@ def _boxes(quick, out):
                f"{res['coal pairs']} pairs, max |d - coal| where apart "
                f"{res['max |d - coal| apart (float32) m']:.1e} m (float32 against float64), "
                f"sign agreement {res['sign agreement']:.3f}"]
+    pc = res.get("point cloud")
+    if pc:
+        md += ["", f"Point cloud, one Gen3 (8 links) against {pc['points']} points: exact "
+               f"nearest point per link {pc['nearest point per link, direct ms']:.2f} ms "
+               f"(goal <= 2 ms); voxel reduction to 2 cm spheres "
+               f"{pc['voxel reduction (2 cm, capacity 4096) ms']:.1f} ms a frame; links "
+               f"against those spheres {pc['links against the voxel spheres ms']:.3f} ms"]
     return res, "\n".join(md)
 
 

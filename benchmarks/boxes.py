@@ -1,4 +1,5 @@
-"""Capsule-box signed distance: ns per pair, jaxdmp against coal, in one process.
+"""Capsule-box signed distance: ns per pair, jaxdmp against coal, in one process; and a
+point cloud of 1e5 points per control step (issue 21).
 
 Run: `python -m benchmarks.boxes [--quick]`. All pairs of links (B, 7) x oriented boxes
 (B, 16), B = 1024, float32, jitted (`jaxdmp.boxes.capsule_box_separation` with witnesses),
@@ -87,7 +88,42 @@ def main(quick: bool = False) -> dict:
                 float(np.max(np.abs(ours[apart] - ref[apart]))),
                 "sign agreement": float(np.mean((ours < 0) == (ref < 0))),
                 "speed-up vs coal": per / (t["median_s"] / n_pairs)})
+    out["point cloud"] = point_cloud(quick)
     return out
+
+
+def point_cloud(quick: bool) -> dict:
+    """One Gen3 (8 link capsules) against N = 1e5 points of a tabletop scene's surfaces: the
+    exact nearest point per link
+    (every point a zero-radius sphere), the voxel reduction (2 cm, one camera frame), and the
+    links against its spheres; jitted, median ms."""
+    from jaxdmp import point_clouds
+
+    n = 10_000 if quick else 100_000
+    rng = np.random.default_rng(2)
+    # Surfaces, as a depth camera sees them: a 0.7 x 1 m table top and a box's top and side.
+    k = n // 4
+    pts = np.concatenate([
+        np.column_stack([rng.uniform(0.2, 0.9, n - 2 * k), rng.uniform(-0.5, 0.5, n - 2 * k),
+                         np.full(n - 2 * k, 0.1)]),
+        np.column_stack([rng.uniform(0.4, 0.6, k), rng.uniform(-0.1, 0.1, k),
+                         np.full(k, 0.3)]),
+        np.column_stack([np.full(k, 0.4), rng.uniform(-0.1, 0.1, k),
+                         rng.uniform(0.1, 0.3, k)])]).astype(np.float32)
+    arm = jaxdmp.kinova_gen3_arm()
+    links = arm.kinematics(np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0], np.float32)).capsules
+    direct = point_clouds.point_obstacles(pts)
+    near = jax.jit(lambda c, o: jaxdmp.nearest(c, o.capsules, o.mask).separation.distance)
+    t_direct = timing.compile_and_time(near, links, direct, repeats=10 if quick else 30)
+    reduce = jax.jit(lambda p: point_clouds._voxel_spheres(
+        p, jax.numpy.ones(p.shape[0], bool), jax.numpy.float32(0.02), 4096))
+    t_reduce = timing.compile_and_time(reduce, pts, repeats=5 if quick else 10)
+    spheres = point_clouds.voxel_spheres(pts, 0.02, 4096).obstacles
+    t_spheres = timing.compile_and_time(near, links, spheres, repeats=10 if quick else 30)
+    return {"points": n, "nearest point per link, direct ms": 1e3 * t_direct["median_s"],
+            "voxel reduction (2 cm, capacity 4096) ms": 1e3 * t_reduce["median_s"],
+            "links against the voxel spheres ms": 1e3 * t_spheres["median_s"],
+            "goal (direct) ms": 2.0}
 
 
 if __name__ == "__main__":

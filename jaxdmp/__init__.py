@@ -3,7 +3,12 @@
 Public names are re-exported here; each lives in a module of its own (see README).
 """
 
-from jaxdmp import boxes, metrics, scene_report  # namespaces: jaxdmp.metrics.reached, ...
+from jaxdmp import (  # namespaces: jaxdmp.metrics.reached, ...
+    boxes,
+    metrics,
+    point_clouds,
+    scene_report,
+)
 from jaxdmp.arm import (
     Arm,
     ArmKinematics,
@@ -168,5 +173,6 @@ __all__ = [
     "tune",
     "boxes",
     "metrics",
+    "point_clouds",
     "scene_report",
 ]

@@ -355,8 +355,21 @@ class Controller:
         if v is not None:
             self._set_velocity(handle, v)
 
-    def remove(self, handle: int):
-        """Removes obstacle `handle`."""
+    def add_obstacles(self, obstacles: Obstacles, velocity=None) -> np.ndarray:
+        """Adds every unmasked capsule of an (O,) Obstacles set (e.g. a camera frame's
+        `point_clouds.voxel_spheres(...).obstacles`; with spheres=True, spheres only), all
+        moving at `velocity` (3,), m/s (default 0); returns their handles (K,)."""
+        if self.spheres and not np.array_equal(np.asarray(obstacles.capsules.a),
+                                               np.asarray(obstacles.capsules.b)):
+            raise ValueError("obstacles: this Controller was built with spheres=True; every "
+                             "capsule needs a == b")
+        v = self._velocity_arg(velocity)
+        handles = self.monitor.add_obstacles(obstacles)
+        self._set_velocity(handles, v)
+        return handles
+
+    def remove(self, handle):
+        """Removes obstacle `handle` (or an array of handles)."""
         self.monitor.remove(handle)
         self._set_velocity(handle, np.zeros(3, self.dtype))
 
@@ -373,7 +386,7 @@ class Controller:
                                                           self.dtype)])
             self._ov_dev = None
 
-    def _set_velocity(self, handle: int, v):
+    def _set_velocity(self, handle, v):
         self._grow_velocities()
         self._ov[handle] = v
         self._ov_dev = None  # uploaded at the next step

@@ -516,13 +516,49 @@ class Monitor:
         self._a[handle], self._b[handle] = a, b
         self._device = None
 
-    def remove(self, handle: int):
-        """Removes obstacle `handle` (its slot is reused by later additions)."""
+    def add_obstacles(self, obstacles: Obstacles) -> np.ndarray:
+        """Adds every unmasked capsule of an (O,) Obstacles set at once (e.g. a camera
+        frame's `point_clouds.voxel_spheres(...).obstacles`); returns their handles (K,)
+        int. The buffer grows (doubling, one recompile) only when they do not fit."""
+        _check_obstacles(obstacles)
+        if np.ndim(obstacles.mask) != 1:
+            raise ValueError(f"obstacles: expected one set (O,), got mask shape "
+                             f"{np.shape(obstacles.mask)}")
+        keep = _checks.host_values(obstacles.mask)
+        if keep is None:
+            raise TypeError("obstacles: the Monitor stores values on the host; got traced "
+                            "values")
+        keep = np.asarray(keep, bool)
+        c = obstacles.capsules
+        a = self._host("obstacles.capsules.a", c.a)[keep]
+        b = self._host("obstacles.capsules.b", c.b)[keep]
+        r = self._host("obstacles.capsules.radius", c.radius)[keep]
+        if np.any(r < 0):
+            raise ValueError("obstacles.capsules.radius: expected values >= 0")
+        while np.count_nonzero(~self._mask) < r.shape[0]:
+            self._grow()
+        h = np.flatnonzero(~self._mask)[: r.shape[0]]
+        self._a[h], self._b[h], self._r[h], self._mask[h] = a, b, r, True
+        self._device = None
+        return h
+
+    def remove(self, handle):
+        """Removes obstacle `handle`, or every handle of an array (as `add_obstacles` returns
+        them); their slots are reused by later additions."""
         handle = self._check_handle(handle)
         self._mask[handle] = False
         self._device = None
 
-    def _check_handle(self, handle) -> int:
+    def _check_handle(self, handle):
+        if np.ndim(handle) == 1:
+            h = np.asarray(handle)
+            if h.dtype.kind not in "iu":
+                raise TypeError(f"handle: expected ints, got {h.dtype}")
+            bad = h[(h < 0) | (h >= self.capacity)]
+            if bad.size or not np.all(self._mask[h]):
+                missing = bad if bad.size else h[~self._mask[h]]
+                raise KeyError(f"handle: no obstacle with handle {int(missing[0])}")
+            return h
         handle = _checks.as_int("handle", handle)
         if not (0 <= handle < self.capacity and self._mask[handle]):
             raise KeyError(f"handle: no obstacle with handle {handle}")

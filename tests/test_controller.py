@@ -315,3 +315,46 @@ def test_accel_max_bounds_the_command_change(model):
     assert np.linalg.norm(q - Q0) > 0.01  # it moved
     with pytest.raises(ValueError, match="accel_max"):
         jaxdmp.ControlConfig(accel_max=0.0)
+
+
+def test_a_camera_frame_of_spheres_in_one_call(model, ctl):
+    """`add_obstacles` takes a voxelised point cloud in one call and `remove` takes its
+    handles back: the distances follow (oracle enumeration over the buffer's spheres and
+    capsules), nothing recompiles while it fits."""
+    from jaxdmp import point_clouds
+    from tests import oracles
+
+    arm, dmp, gains, goal = model
+    ctl.reset(Q0, goal)
+    ctl.step(Q0)
+    kin = arm.kinematics(Q0)
+    fore = np.asarray(0.5 * (kin.capsules.a[4] + kin.capsules.b[4]))
+    cloud = fore + np.random.default_rng(5).uniform(-0.04, 0.04, (200, 3)) + [0.0, 0.0, 0.12]
+    frame = point_clouds.voxel_spheres(cloud, 0.05, capacity=8).obstacles
+    free = int(np.count_nonzero(~ctl.monitor._mask))
+    n = int(np.count_nonzero(np.asarray(frame.mask)))
+    assert 0 < n <= free  # the test's premise: no growth, so no recompile
+
+    def expected():
+        obs = ctl.obstacles
+        on = np.asarray(obs.mask)
+        a, b, r = (np.asarray(v) for v in (kin.capsules.a, kin.capsules.b,
+                                          kin.capsules.radius))
+        oa, ob, orad = (np.asarray(v)[on] for v in (obs.capsules.a, obs.capsules.b,
+                                                    obs.capsules.radius))
+        return np.array([min(oracles.capsule_distance(a[k], b[k], r[k], oa[j], ob[j], orad[j])
+                             for j in range(len(orad))) for k in range(arm.n_links)])
+
+    before = expected()
+    cache = ctl._fn._cache_size()
+    handles = ctl.add_obstacles(frame)
+    assert handles.shape == (n,)
+    cmd = ctl.step(Q0)
+    np.testing.assert_allclose(cmd.distances.obstacle_distance, expected(), atol=1e-10)
+    assert cmd.distances.obstacle_distance[4] < before[4]  # the cloud is nearest the forearm
+    ctl.remove(handles)
+    cmd = ctl.step(Q0)
+    np.testing.assert_allclose(cmd.distances.obstacle_distance, before, atol=1e-10)
+    assert ctl._fn._cache_size() == cache
+    with pytest.raises(KeyError, match="handle"):
+        ctl.remove(handles)  # already removed

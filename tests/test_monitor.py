@@ -270,3 +270,28 @@ def test_bad_input(arm):
         mon.add_sphere([0, 0, 0], -1.0)
     with pytest.raises(ValueError, match="q"):
         mon.update_pose(np.zeros(3))
+
+
+def test_monitor_adds_and_removes_a_set_at_once(arm):
+    """`add_obstacles` (a padded set; masked entries skipped) grows the buffer as needed;
+    distances against the oracle; `remove` of the handle array restores the empty world."""
+    mon = Monitor(arm, capacity=2, dtype=np.float64)
+    q = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0])
+    mon.update_pose(q)
+    rng = np.random.default_rng(8)
+    c = rng.uniform([0.2, -0.4, 0.1], [0.7, 0.4, 0.8], (6, 3))
+    r = rng.uniform(0.02, 0.06, 6)
+    keep = np.array([True, True, False, True, True, True])
+    h = mon.add_obstacles(jaxdmp.obstacles(jaxdmp.sphere(c, r), keep))
+    assert h.shape == (5,) and mon.capacity == 8
+    kin = arm.kinematics(q)
+    a, b, rr = (np.asarray(v) for v in (kin.capsules.a, kin.capsules.b, kin.capsules.radius))
+    want = [min(oracles.capsule_distance(a[k], b[k], rr[k], c[j], c[j], r[j])
+                for j in np.flatnonzero(keep)) for k in range(arm.n_links)]
+    np.testing.assert_allclose(mon.distance_to_objects()[0], want, atol=1e-10)
+    mon.remove(h)
+    assert not mon.obstacles.mask.any()
+    with pytest.raises(KeyError, match="handle"):
+        mon.remove(h[:1])
+    with pytest.raises(ValueError, match="one set"):
+        mon.add_obstacles(jaxdmp.obstacles(jaxdmp.sphere(c[None], r[None])))
