@@ -134,6 +134,7 @@ def corners():
     }, eye
 
 
+@pytest.mark.default_codegen
 @pytest.mark.parametrize("name", list(corners()[0]))
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_finite_at_corners(name, dtype):
