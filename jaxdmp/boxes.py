@@ -150,13 +150,12 @@ def _capsule_box(a, b, r, center, rotation, half):
     rt = jnp.swapaxes(rotation, -1, -2)
     p = jnp.einsum("...ij,...j->...i", rt, a - center)  # the segment in the box frame
     d = jnp.einsum("...ij,...j->...i", rt, b - a)
-    t = _candidates(jax.lax.stop_gradient(p), jax.lax.stop_gradient(d),
-                    jax.lax.stop_gradient(half), tiny)
-    # The winner by value (no gradient through the choice), then its closed form again with
-    # gradients: the candidates' formulas are differentiable in p, d, h.
-    xs = p[..., None, :] + t[..., None] * d[..., None, :]
-    k = jnp.argmin(jax.lax.stop_gradient(_sdf(xs, half[..., None, :], tiny)), axis=-1)
+    # The candidates' closed forms are differentiable in p, d, h; the winner is chosen by
+    # value (no gradient through the choice) and keeps its closed form's gradient.
     t_all = _candidates(p, d, half, tiny)
+    sg = jax.lax.stop_gradient
+    xs = sg(p)[..., None, :] + sg(t_all)[..., None] * sg(d)[..., None, :]
+    k = jnp.argmin(_sdf(xs, sg(half)[..., None, :], tiny), axis=-1)
     t_star = jnp.take_along_axis(t_all, k[..., None], axis=-1)[..., 0]
     x = p + t_star[..., None] * d  # the axis point nearest the box (box frame)
     sdf = _sdf(x[..., None, :], half[..., None, :], tiny)[..., 0]

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -459,8 +460,6 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
     Returns:
         TuneResult (warns when updates were skipped or froze).
     """
-    import warnings
-
     from jaxdmp.control import gains as make_gains
 
     if isinstance(params, str) or not isinstance(params, Sequence):
@@ -538,13 +537,9 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
         return optax.apply_updates(theta, updates), state, loss, aux
 
     @jax.jit
-    def evaluate_held(theta, pool):
-        sc, family = pool
-        fam = family if multi else jnp.zeros_like(family)
-        g, d = _apply(theta, gains, dmp, fam, arm_dims)
-        terms = _loss_terms(_rollout(arm, d, g, sc, steps, dt, config, None, None), sc, dt,
-                            weights)
-        return jnp.mean(terms.total), jnp.mean((terms.min_clearance < 0).astype(dtype))
+    def evaluate_held(theta, pool):  # the training objective's values (a window cuts only
+        loss, aux = objective(theta, *pool)  # gradients)
+        return loss, aux["collision_rate"]
 
     base_key = split_key(seed, "train", "mixed")
     rows: list[dict] = []
