@@ -22,8 +22,9 @@ validation set (split "train", seed `--seed` + VALIDATION_SEED_OFFSET: another h
 scene in common); then every hand-set gain and the tuned gains are scored on the held-out
 test scenes (split "test") only: loss (the tuning objective), collision rate, goal rate and
 minimum clearance. Writes tuned_vs_hand.json and tuned_vs_hand.png. `--margin M` and
-`--goal-weight W` set `LossWeights(margin=M, goal=W)` for tuning and for every score (default:
-the library's `LossWeights()`, margin 3 cm, goal 1); `--tag NAME` writes
+`--goal-weight W` (and `--temperature T`) set `LossWeights(margin=M, goal=W, temperature=T)`
+for tuning and for every score (default: the library's `LossWeights()`, margin 3 cm, goal 1,
+temperature 5 mm); `--tag NAME` writes
 tuned_vs_hand_NAME.json / .png instead.
 """
 
@@ -77,16 +78,22 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--goal-weight", type=float, default=None,
                    help="--compare: LossWeights.goal of tuning and scoring (default: the "
                         f"library's, {T.LossWeights().goal:g})")
+    p.add_argument("--temperature", type=float, default=None,
+                   help="--compare: LossWeights.temperature (soft-min and soft-hinge), m "
+                        f"(default: the library's, {T.LossWeights().temperature:g})")
     p.add_argument("--tag", default=None,
                    help="--compare: write tuned_vs_hand_TAG.json / .png (default: no suffix)")
     args = p.parse_args(argv)
     if args.compare and not args.arm:
         p.error("--compare needs --arm (the per-family comparison is on the Gen3)")
-    if not args.compare and (args.margin is not None or args.goal_weight is not None
-                             or args.tag is not None):
-        p.error("--margin, --goal-weight and --tag are options of --arm --compare")
+    if not args.compare and any(v is not None for v in (args.margin, args.goal_weight,
+                                                         args.temperature, args.tag)):
+        p.error("--margin, --goal-weight, --temperature and --tag are options of "
+                "--arm --compare")
     if args.margin is not None and not args.margin > 0:
         p.error(f"--margin must be positive, got {args.margin}")
+    if args.temperature is not None and not args.temperature > 0:
+        p.error(f"--temperature must be positive, got {args.temperature}")
     if args.goal_weight is not None and not args.goal_weight >= 0:
         p.error(f"--goal-weight must be non-negative, got {args.goal_weight}")
     if args.tag is not None and not all(c.isalnum() or c in "-_." for c in args.tag):
@@ -288,9 +295,10 @@ def compare_setting(args) -> dict:
 
 
 def compare_weights(args) -> T.LossWeights:
-    """The loss of tuning and of every score: the library's, with --margin / --goal-weight."""
-    over = {k: v for k, v in (("margin", args.margin), ("goal", args.goal_weight))
-            if v is not None}
+    """The loss of tuning and of every score: the library's, with --margin / --goal-weight /
+    --temperature."""
+    over = {k: v for k, v in (("margin", args.margin), ("goal", args.goal_weight),
+                              ("temperature", args.temperature)) if v is not None}
     return dataclasses.replace(T.LossWeights(), **over)
 
 
@@ -482,6 +490,7 @@ def compare(args) -> dict:
                     "loss_weights": dataclasses.asdict(weights),
                     "loss_weights_options": {"margin": args.margin,
                                              "goal_weight": args.goal_weight,
+                                             "temperature": args.temperature,
                                              "tag": args.tag,
                                              "note": "None: the library's LossWeights() "
                                                      "default; the same weights tune and "
