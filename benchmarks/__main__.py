@@ -67,6 +67,11 @@ def _boxes(quick, out):
                f"on {ell['coal pairs']} pairs, max |d - coal| where apart "
                f"{ell['max |d - coal| apart (float32) m']:.2g} m (float32 against float64), "
                f"sign agreement {ell['sign agreement']:.3f}"]
+    mix = res.get("mixed sets")
+    if mix:
+        md += ["", f"### Controller cost with mixed obstacle sets: Gen3 rollout, safety layer, "
+               f"{mix['arms']} arms x {mix['steps']} steps", "",
+               timing.table(mix["rows"], ["obstacles", "ms", "us_per_arm_step", "compile_s"])]
     return res, "\n".join(md)
 
 

@@ -90,7 +90,42 @@ def main(quick: bool = False) -> dict:
                 "speed-up vs coal": per / (t["median_s"] / n_pairs)})
     out["point cloud"] = point_cloud(quick)
     out["ellipsoids"] = ellipsoids(coal, quick)
+    out["mixed sets"] = mixed_sets(quick)
     return out
+
+
+def mixed_sets(quick: bool) -> dict:
+    """The controller's cost with mixed obstacle sets: a jitted Gen3 rollout (the default
+    safety layer) of B scenes x 20 steps with 16 spheres, 16 spheres + 4 boxes, 4 boxes
+    alone (the same spheres masked out), us per arm-step, compile apart."""
+    import dataclasses
+
+    from benchmarks.rollouts import arm_scene
+
+    n, steps = (64, 10) if quick else (1024, 20)
+    arm, sc, goal = arm_scene(jaxdmp, n, 16)
+    rng = np.random.default_rng(3)
+    mid = 0.5 * (np.asarray(arm.kinematics(np.asarray(sc.start)[:, 0]).ee_pose[..., :3, 3])
+                 + np.asarray(goal)[:, 0])
+    centre = (mid[:, None] + rng.uniform(-0.35, 0.35, (n, 4, 3))).astype(np.float32)
+    half = rng.uniform(0.02, 0.15, (n, 4, 3)).astype(np.float32)
+    q, _ = np.linalg.qr(rng.normal(size=(n, 4, 3, 3)))
+    rot = (q * np.sign(np.linalg.det(q))[..., None, None]).astype(np.float32)
+    with_boxes = dataclasses.replace(sc.obstacles, boxes=boxes.Box(centre, rot, half),
+                                     box_mask=np.ones((n, 4), bool))
+    sets = {"16 spheres": sc.obstacles, "16 spheres + 4 boxes": with_boxes,
+            "4 boxes (spheres masked out)": dataclasses.replace(
+                with_boxes, mask=np.zeros((n, 16), bool))}
+    dmp, gains = jaxdmp.dmp_params(dtype=np.float32), jaxdmp.gains(dtype=np.float32)
+    rows = []
+    for name, obs in sets.items():
+        scn = dataclasses.replace(sc, obstacles=obs)
+        fn = jax.jit(lambda s: jaxdmp.rollout(dmp, gains, s, steps, 0.01, arm=arm).q)
+        t = timing.compile_and_time(fn, scn, repeats=3 if quick else 5, min_time=0.0)
+        rows.append({"obstacles": name, "ms": 1e3 * t["median_s"],
+                     "us_per_arm_step": 1e6 * t["median_s"] / (n * steps),
+                     "compile_s": t["compile_s"]})
+    return {"arms": n, "steps": steps, "rows": rows}
 
 
 def ellipsoids(coal, quick: bool) -> dict:

@@ -10,6 +10,7 @@ from jaxdmp import (  # namespaces: jaxdmp.metrics.reached, ...
     point_clouds,
     scene_report,
     superquadrics,
+    volumetric,
 )
 from jaxdmp.arm import (
     Arm,
@@ -179,4 +180,5 @@ __all__ = [
     "point_clouds",
     "scene_report",
     "superquadrics",
+    "volumetric",
 ]

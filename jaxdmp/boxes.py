@@ -19,6 +19,11 @@ minimum itself. The candidates are closed forms of the inputs and the winner is 
 argmin: the distance's gradient is the derivative of the winner's closed form (Danskin: at a
 smooth minimum the t-derivative vanishes; at a kink the kink is tracked), checked against
 central differences. Fixed work per pair (8 + 7 + 17 candidates), no iteration.
+
+Boxes as obstacles: `jaxdmp.obstacles(..., boxes=Box (..., B), box_mask=...)` holds them in
+their own padded, masked block beside the capsules; `_nearest_boxes` gives each link its
+nearest box (the selection by value, then the winner's exact, differentiable separation), for
+the monitor, the steering field and the safety layer.
 """
 
 from __future__ import annotations
@@ -31,9 +36,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
-from jaxdmp.geometry import Capsule, Separation, as_capsule
+from jaxdmp.geometry import NO_CONTACT, Capsule, Separation, _argmin_last, as_capsule
 
-__all__ = ["Box", "box", "capsule_box_separation"]
+__all__ = ["Box", "box", "capsule_box_separation", "check_box", "point_box"]
 
 
 @jax.tree_util.register_dataclass
@@ -197,3 +202,106 @@ def capsule_box_separation(capsule: Capsule, box: Box) -> Separation:
     return _capsule_box_jit(bc(capsule.a, (3,)), bc(capsule.b, (3,)), bc(capsule.radius, ()),
                             bc(box.center, (3,)), bc(box.rotation, (3, 3)),
                             bc(box.half_extents, (3,)))
+
+
+def check_box(bx, name: str = "box") -> Box:
+    """The Python-boundary checks of a Box built by hand: finite fields of the right shapes,
+    half extents >= 0, rotations orthonormal (where the values are on the host)."""
+    if not isinstance(bx, Box):
+        raise TypeError(f"{name}: expected a jaxdmp Box (see jaxdmp.boxes.box), got "
+                        f"{type(bx).__name__}")
+    for f, tail in (("center", (3,)), ("half_extents", (3,)), ("rotation", (3, 3))):
+        v = _checks.check_finite(f"{name}.{f}", _checks.as_array(f"{name}.{f}", getattr(bx, f)))
+        if tuple(np.shape(v)[-len(tail):]) != tail:
+            raise ValueError(f"{name}.{f}: expected shape (..., {', '.join(map(str, tail))}), "
+                             f"got {tuple(np.shape(v))}")
+    hv = _checks.host_values(bx.half_extents)
+    if hv is not None and np.any(np.asarray(hv) < 0):
+        raise ValueError(f"{name}.half_extents: expected values >= 0")
+    _checks.rotation_matrix(f"{name}.rotation", bx.rotation,
+                            _checks.float_dtype(_checks.as_array(f"{name}.rotation",
+                                                                 bx.rotation)))
+    shapes = [tuple(np.shape(bx.center)[:-1]), tuple(np.shape(bx.half_extents)[:-1]),
+              tuple(np.shape(bx.rotation)[:-2])]
+    if len(set(shapes)) != 1:
+        raise ValueError(f"{name}: center, half_extents and rotation must share their batch "
+                         f"shape, got {shapes}")
+    return bx
+
+
+def _packed_boxes(bx: Box, dtype) -> jax.Array:
+    """Box (...) -> (..., 15) rows [center, rotation (row-major), half extents]: one array
+    to gather (see `geometry._packed`)."""
+    rot = jnp.asarray(bx.rotation, dtype)
+    return jnp.concatenate([jnp.asarray(bx.center, dtype),
+                            rot.reshape(*rot.shape[:-2], 9),
+                            jnp.asarray(bx.half_extents, dtype)], axis=-1)
+
+
+def _unpacked_boxes(p):
+    return p[..., 0:3], p[..., 3:12].reshape(*p.shape[:-1], 3, 3), p[..., 12:15]
+
+
+def _all_distances(x: Capsule, boxes: Box):
+    """(..., N, M) distances of every capsule of x (..., N) to every box (..., M), values only
+    (the selection's: no derivatives)."""
+    sg = jax.lax.stop_gradient
+    c, rot, h = _unpacked_boxes(sg(_packed_boxes(boxes, x.radius.dtype))[..., None, :, :])
+    a, b, r = sg(x.a)[..., :, None, :], sg(x.b)[..., :, None, :], sg(x.radius)[..., :, None]
+    shape = jnp.broadcast_shapes(a.shape[:-1], c.shape[:-1], r.shape)  # (..., N, M)
+    bc = lambda v, tail: jnp.broadcast_to(v, (*shape, *tail))  # noqa: E731
+    return _capsule_box(bc(a, (3,)), bc(b, (3,)), bc(r, ()), bc(c, (3,)), bc(rot, (3, 3)),
+                        bc(h, (3,))).distance
+
+
+def _nearest_boxes(x: Capsule, boxes: Box, mask, x_parts=None, d_all=None):
+    """Per capsule of x (..., N) its nearest valid box of `boxes` (..., M) (both batch
+    shapes broadcast once an N axis is inserted before the boxes' M axis; mask broadcastable
+    to (..., N, M)).
+
+    Returns (index (..., N) int32, valid (..., N), (distance, point_x 3-tuple, point_y
+    3-tuple, normal 3-tuple)) like `geometry._nearest_components`: the selection is by value
+    (no gradient through the choice), the winner's separation exact and differentiable;
+    distance `NO_CONTACT` where no box is valid. `x_parts`: x's endpoints (a, b) as 3-tuples
+    of component arrays, which the exact separation then reads (cotangents as components).
+    `d_all`: `_all_distances(x, boxes)` where the caller has it (a second selection with
+    another mask reuses the first's).
+    """
+    dtype = x.radius.dtype
+    packed = _packed_boxes(boxes, dtype)  # (..., M, 15)
+    if d_all is None:
+        d_all = _all_distances(x, boxes)
+    d_all = jnp.where(mask, d_all, jnp.inf)
+    index, d_min = _argmin_last(d_all)  # (..., N)
+    valid = jnp.isfinite(d_min)
+    packed = jnp.broadcast_to(packed, (*index.shape[:-1], *packed.shape[-2:]))
+    win = jnp.take_along_axis(packed, index[..., None], axis=-2)  # (..., N, 15)
+    lead = index.shape
+    if x_parts is None:
+        xa, xb = (jnp.broadcast_to(v, (*lead, 3)) for v in (x.a, x.b))
+    else:
+        xa, xb = (jnp.broadcast_to(jnp.stack(e, axis=-1), (*lead, 3)) for e in x_parts)
+    cw, rw, hw = _unpacked_boxes(win)
+    sep = _capsule_box(xa, xb, jnp.broadcast_to(x.radius, lead), cw, rw, hw)
+    d = jnp.where(valid, sep.distance, jnp.asarray(NO_CONTACT, dtype))
+    split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
+    return index, valid, (d, split(sep.point_x), split(sep.point_y), split(sep.normal))
+
+
+def point_box(x, boxes: Box, mask):
+    """Each box's closest surface point seen from points x (..., 3) (for the steering
+    field): boxes (..., M) broadcast with x's batch, mask (..., M).
+
+    Returns (to_surface (..., M, 3), the vector from x to the box's closest surface point
+    (inside: to the nearest face), distance (..., M) signed, NO_CONTACT where masked)."""
+    dtype = jnp.asarray(x).dtype
+    c, rot, h = (jnp.asarray(v, dtype) for v in (boxes.center, boxes.rotation,
+                                                 boxes.half_extents))
+    p = jnp.asarray(x)[..., None, :]
+    shape = jnp.broadcast_shapes(p.shape[:-1], c.shape[:-1])
+    bc = lambda v, tail: jnp.broadcast_to(v, (*shape, *tail))  # noqa: E731
+    sep = _capsule_box(bc(p, (3,)), bc(p, (3,)), jnp.zeros(shape, dtype), bc(c, (3,)),
+                       bc(rot, (3, 3)), bc(h, (3,)))
+    mask = jnp.broadcast_to(jnp.asarray(mask), shape)
+    dist = jnp.where(mask, sep.distance, jnp.asarray(NO_CONTACT, dtype))
+    return sep.point_y - sep.point_x, dist

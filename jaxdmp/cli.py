@@ -35,6 +35,7 @@ EXPERIMENTS = {
     "tuning_convergence": "new: Gen3 tuning, raw vs clipped gradients, held-out curves",
     "table1": "Table I: collision monitoring timings (benchmarks/table1.py)",
     "depth_camera": "new: a rendered depth image as voxel spheres; contacts with the true shapes",
+    "table_shelf": "new: a reach across a table into a shelf, as boxes vs as covering spheres",
 }
 Q0 = (0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0)  # Gen3 start pose, rad: the hand forward
 DT = 0.01  # control step, s

@@ -38,6 +38,8 @@ import numpy as np
 from jaxdmp import _checks
 from jaxdmp._fusion import materialize
 from jaxdmp.arm import Arm, ControlKinematics, _controller_fk, _controller_kinematics
+from jaxdmp.boxes import _all_distances as _all_box_distances
+from jaxdmp.boxes import _nearest_boxes, point_box
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
 from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
 from jaxdmp.geometry import (
@@ -51,7 +53,7 @@ from jaxdmp.geometry import (
     _tiny_length,
 )
 from jaxdmp.kinematics import _take_static
-from jaxdmp.monitor import Obstacles
+from jaxdmp.monitor import Obstacles, _boxes_for_arms, _has_boxes
 from jaxdmp.orientation import OrientationState, _exp, _multiply, _normalize
 from jaxdmp.orientation import _acceleration as _orientation_acceleration
 from jaxdmp.orientation import _from_matrix as _quaternion_from_matrix
@@ -439,22 +441,28 @@ def point_step(dmp: DMP, g: Gains, state: DMPState, goal, x0, obs: Obstacles, dt
 
 def _components(obs: Obstacles, dtype):
     """Obstacles as component arrays: (a 3-tuple, d = b - a 3-tuple, 1 / d.d (0 for spheres),
-    radius, mask), each (..., O). The point rollout works on these (far faster on CPU than
-    (..., 3) arrays); translating obstacles keep d and 1 / d.d."""
+    radius, mask), each (..., O), and the boxes: None, or (Box (..., B) of `dtype`, mask
+    (..., B)). The point rollout works on these (far faster on CPU than (..., 3) arrays);
+    translating obstacles keep d and 1 / d.d."""
     c = jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.capsules)
     a = tuple(c.a[..., i] for i in range(3))
     d = tuple(c.b[..., i] - c.a[..., i] for i in range(3))
-    return a, d, _inverse_length_sq(d), c.radius, obs.mask
+    boxes = None
+    if _has_boxes(obs):
+        boxes = (jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.boxes), obs.box_mask)
+    return a, d, _inverse_length_sq(d), c.radius, obs.mask, boxes
 
 
 def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
     """The steering term of a point x from the closest points of every obstacle, and its
-    distances. x, v 3-tuples of (...); world from `_components` (..., O); g's arrays (...).
+    distances. x, v 3-tuples of (...); world from `_components` (..., O) (its boxes
+    (..., B)); g's arrays (...).
     `by_adds` (static): sum over the obstacles by adds (see `field._steering_toward`).
     `turn`: dt / tau (...) of the step that applies the term (bounds its rotation, see
     `field._bound_turn`), or None for the published term.
-    Returns (field 3-tuple (...), signed distances (..., O), NO_CONTACT where masked)."""
-    a, d, inv_dd, r, mask = world
+    Returns (field 3-tuple (...), signed distances (..., O + B): the capsules, then the
+    boxes, NO_CONTACT where masked)."""
+    a, d, inv_dd, r, mask, boxes = world
     _, gap, gg, inv = _point_axis(x, a, d, inv_dd)
     norm = gg * inv  # |gap|: from the axis to x
     dist = jnp.where(mask, norm - r - radius, jnp.asarray(NO_CONTACT, gg.dtype))
@@ -465,7 +473,27 @@ def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
     sign = jnp.where(outside, -inv, inv)
     to_surface = jnp.abs(norm - r)
     has_a = (to_surface > _tiny_length(gg.dtype)) & (inv > 0)
-    field = _steering_toward(v, tuple(gap[i] * sign for i in range(3)), to_surface, has_a,
+    ah = tuple(gap[i] * sign for i in range(3))
+    if boxes is not None:
+        # Each box's closest surface point (inside: its nearest face), exact.
+        vec, b_dist = point_box(jnp.stack(x, axis=-1), *boxes)  # (..., B, 3), (..., B)
+        b_mask = jnp.broadcast_to(boxes[1], b_dist.shape)
+        vv = jnp.sum(vec * vec, axis=-1)
+        tiny = _tiny_length(gg.dtype)
+        b_has = vv > tiny * tiny
+        b_len = jnp.sqrt(jnp.where(b_has, vv, 1.0))
+        b_ah = tuple(jnp.where(b_has, vec[..., i] / b_len, 0.0) for i in range(3))
+        b_dist = jnp.where(b_mask, b_dist - radius, jnp.asarray(NO_CONTACT, gg.dtype))
+        lead = jnp.broadcast_shapes(dist.shape[:-1], b_dist.shape[:-1])
+
+        def cat(u, w):  # capsules, then boxes, along the obstacle axis
+            return jnp.concatenate([jnp.broadcast_to(u, (*lead, u.shape[-1])),
+                                    jnp.broadcast_to(w, (*lead, w.shape[-1]))], axis=-1)
+
+        ah = tuple(cat(u, w) for u, w in zip(ah, b_ah))
+        to_surface, has_a = cat(to_surface, b_len), cat(has_a, b_has)
+        mask, dist = cat(mask, b_mask), cat(dist, b_dist)
+    field = _steering_toward(v, ah, to_surface, has_a,
                              g.gamma, g.beta, g.distance_decay, mask, by_adds, turn)
     return field, dist
 
@@ -496,7 +524,7 @@ def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
     v_new = tuple(v[i] + dt * bracket[i] / tau for i in range(3))
     x_new = tuple(x[i] + dt * v_new[i] / tau for i in range(3))
     s_new = s * jnp.exp(-dmp.alpha * dt / dmp.tau)
-    nearest = jnp.where(jnp.any(world[4], axis=-1),
+    nearest = jnp.where(jnp.any(dist < NO_CONTACT, axis=-1),
                         jnp.argmin(dist, axis=-1).astype(jnp.int32), -1)
     return x_new, v_new, s_new, (field, jnp.min(dist, axis=-1), nearest)
 
@@ -619,9 +647,10 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # the pad that assembles v's as arrays, not as the field's whole reverse pass per
         # element.
         vsplit = tuple(materialize(c) for c in split(state.v))
-        field, ee_dist = _field_components(kin.x, vsplit,
-                                           _components(Obstacles(caps, mask), dtype), ga,
-                                           config.ee_radius, by_adds=True, turn=dt / tau_s)
+        world = _components(Obstacles(caps, mask), dtype)[:5] + (
+            _boxes_for_arms(obs, dtype) if _has_boxes(obs) else None,)
+        field, ee_dist = _field_components(kin.x, vsplit, world, ga, config.ee_radius,
+                                           by_adds=True, turn=dt / tau_s)
         field = jnp.stack(field, axis=-1)
         # The steering rotation first, then the DMP's spring-damper on the turned velocity
         # (the splitting of `point_step`).
@@ -667,6 +696,26 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         d_links = d
         near_index, near_valid = index, valid
         obs_caps, obs_mask, obs_spheres = caps, mask[..., None, :], spheres
+    boxes = _has_boxes(obs)
+    if boxes:
+        # Every link against its nearest box (a block of its own: one more damper row per
+        # link for the safety layer; the push takes whichever of box and capsule is nearer).
+        # Indices: the capsules, the boxes, then the other arms' links.
+        b_boxes, b_mask = _boxes_for_arms(obs, dtype)
+        b_mask = b_mask[..., None, :]  # (..., 1, 1, B) against the links (..., A, L)
+        b_all = _all_box_distances(links, b_boxes)  # (..., A, L, B), values only
+        b_index, b_valid, (b_d, b_c, _, b_normal) = _nearest_boxes(
+            links, b_boxes, b_mask, (kin.a, kin.b), b_all)
+        near_index = jnp.where(near_index >= n_obs, near_index + obs.box_capacity,
+                               near_index)
+        closer = b_d < d
+        near_index = jnp.where(closer, b_index + n_obs, near_index)
+        near_valid = near_valid | b_valid
+        if config.avoidance == "push":
+            c = tuple(jnp.where(closer, u, w) for u, w in zip(b_c, c))
+            normal = tuple(jnp.where(closer, u, w) for u, w in zip(b_normal, normal))
+            valid = valid | b_valid
+        d = jnp.minimum(d, b_d)
     qd_max = jnp.asarray(arm.qd_max, dtype)
     lower, upper = jnp.asarray(arm.q_lower, dtype), jnp.asarray(arm.q_upper, dtype)
     q = [state.q[..., j] for j in range(dof)]
@@ -716,6 +765,19 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                 [rows, 2.0 * distance_rows(arm_normal, kin.point_columns(arm_c), dof)], -2)
             d_rows.append(arm_d)
             valid_rows.append(arm_valid)
+        if boxes:  # the boxes' rows, as the capsules': static obstacles, no drift
+            rows = jnp.concatenate([rows, distance_rows(b_normal, kin.point_columns(b_c),
+                                                        dof)], -2)
+            d_rows.append(b_d)
+            valid_rows.append(b_valid)
+            if config.obstacle_rows == 2:  # each link's next nearest box
+                b_others = b_mask & (jnp.arange(obs.box_capacity) != b_index[..., None])
+                _, b_valid2, (b_d2, b_c2, _, b_normal2) = _nearest_boxes(
+                    links, b_boxes, b_others, (kin.a, kin.b), b_all)
+                rows = jnp.concatenate(
+                    [rows, distance_rows(b_normal2, kin.point_columns(b_c2), dof)], -2)
+                d_rows.append(b_d2)
+                valid_rows.append(b_valid2)
         d_rows = jnp.concatenate(d_rows, axis=-1)
         valid_rows = jnp.concatenate(valid_rows, axis=-1)
         drift = None
@@ -731,6 +793,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                                                         for i in range(3)), 0.0))
             if split:  # the other arms' rows: no drift (their own QP takes their half)
                 drift.append(jnp.zeros_like(arm_d))
+            if boxes:
+                drift.extend([jnp.zeros_like(b_d)] * config.obstacle_rows)
             drift = jnp.concatenate(drift, axis=-1)
         pairs = tuple(getattr(arm, "self_pairs", ()))
         if config.self_rows and pairs:

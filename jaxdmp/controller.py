@@ -16,6 +16,7 @@ with `ControlConfig.other_arms`, avoid each other), dof joints, L links. Units: 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -329,6 +330,8 @@ class Controller:
     Args:
         arm, dmp, gains: the model, the end-effector DMP, the Gains (compile-time constants).
         capacity: obstacle slots. config: ControlConfig. n_arms, bases: as `Monitor`.
+        box_capacity: box slots (`add_box`; 0: the block is added, with one recompile, by
+            the first box).
         monitor_config: what `Command.distances` holds (a MonitorConfig), None for nothing
             (a cheaper step).
         spheres: every obstacle is a sphere (`add_capsule` then refuses a != b): the link
@@ -346,7 +349,7 @@ class Controller:
                  config: ControlConfig = ControlConfig(), n_arms: int = 1, bases=None,
                  monitor_config: MonitorConfig | None = MonitorConfig(), spheres: bool = False,
                  dt: float | None = None, dtype=np.float32,
-                 orientation_dmp: DMP | None = None):
+                 orientation_dmp: DMP | None = None, box_capacity: int = 0):
         self._joint = _check_space(arm, dmp, config)
         if not isinstance(gains, Gains):
             raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
@@ -357,7 +360,7 @@ class Controller:
                                       else np.asarray(u), t)
         self.dmp, self.gains = cast(dmp), cast(gains)
         self.monitor = Monitor(arm, capacity, n_arms, bases, monitor_config or MonitorConfig(),
-                               self.dtype)
+                               self.dtype, box_capacity)
         self.n_arms, self._squeeze = n_arms, n_arms == 1
         self._q_shape = (arm.dof,) if self._squeeze else (n_arms, arm.dof)
         self._dim = arm.dof if self._joint else 3  # the DMP's (and the goal's) dimension
@@ -442,6 +445,18 @@ class Controller:
         self.monitor.remove(handle)
         self._set_velocity(handle, np.zeros(3, self.dtype))
 
+    def add_box(self, center, half_extents, rotation=None) -> int:
+        """Adds a static oriented box (`Monitor.add_box`); returns its box handle."""
+        return self.monitor.add_box(center, half_extents, rotation)
+
+    def move_box(self, handle: int, center, rotation=None):
+        """Moves box `handle` (`Monitor.move_box`)."""
+        self.monitor.move_box(handle, center, rotation)
+
+    def remove_box(self, handle: int):
+        """Removes box `handle`."""
+        self.monitor.remove_box(handle)
+
     def _velocity_arg(self, velocity):
         if velocity is None:
             return np.zeros(3, self.dtype)
@@ -469,7 +484,7 @@ class Controller:
         if dev is not self._obs_key:
             obs, base = dev
             self._obs_key = dev
-            self._obs = (Obstacles(obs.capsules, obs.mask, self.spheres), base)
+            self._obs = (dataclasses.replace(obs, spheres=self.spheres), base)
         self._grow_velocities()
         if self._ov_dev is None:
             self._ov_dev = jax.device_put(self._ov)

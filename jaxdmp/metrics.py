@@ -24,13 +24,14 @@ controller's hot loop records only the clearance).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from jaxdmp.geometry import Capsule
-from jaxdmp.monitor import MonitorConfig, Obstacles, monitor
+from jaxdmp.monitor import MonitorConfig, monitor
 from jaxdmp.rollout import Trajectory
 
 __all__ = ["LinkClearance", "contact_steps", "goal_error", "link_clearance", "min_clearance",
@@ -157,9 +158,13 @@ def link_clearance(arm, tr: Trajectory, scenario, dt: float) -> LinkClearance:
     else:
         t = dt * jnp.arange(1, steps + 1, dtype=tr.q.dtype)
         shift = t.reshape((-1,) + (1,) * jnp.ndim(c.a)) * scenario.obstacle_velocity
-    moved = Obstacles(Capsule(c.a + shift, c.b + shift,
+    moved = dataclasses.replace(
+        obs, capsules=Capsule(c.a + shift, c.b + shift,
                               jnp.broadcast_to(c.radius, shift.shape[:-1])),
-                      jnp.broadcast_to(obs.mask, shift.shape[:-1]), obs.spheres)
+        mask=jnp.broadcast_to(obs.mask, shift.shape[:-1]))
+    if obs.boxes is not None:  # static boxes, the same at every step
+        moved = dataclasses.replace(moved, boxes=jax.tree.map(
+            lambda v: jnp.expand_dims(v, 0), obs.boxes), box_mask=obs.box_mask[None])
     base = scenario.base
     res = monitor(arm, tr.q, moved, None if base is None else base[None],
                   MonitorConfig(self_collision=False, arm_arm=False, all_pairs=True))

@@ -19,6 +19,8 @@ import numpy as np
 
 from jaxdmp import _checks
 from jaxdmp.arm import ArmKinematics
+from jaxdmp.boxes import Box, _nearest_boxes, check_box
+from jaxdmp.boxes import _capsule_box as _capsule_box_separation
 from jaxdmp.geometry import (
     NO_CONTACT,
     Capsule,
@@ -51,7 +53,8 @@ __all__ = [
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Obstacles:
-    """A padded set of obstacles (spheres are zero-length capsules).
+    """A padded set of obstacles: capsules (spheres are zero-length capsules) and, in a block
+    of their own, oriented boxes.
 
     Attributes:
         capsules: Capsule (..., O), metres; entries with mask False are ignored (any finite
@@ -61,29 +64,111 @@ class Obstacles:
             distances use the point-segment kernels (~2x faster). `obstacles` sets it when
             its input is concrete and every a equals its b; moving spheres stay spheres.
             Entry points refuse True for capsules that are not spheres.
+        boxes: None, or Box (..., B) (`jaxdmp.boxes`): oriented boxes (a table, a shelf, a
+            wall), exact capsule-box distances; static in a rollout (a scenario's
+            `obstacle_velocity` moves the capsules).
+        box_mask: (..., B) bool, True for a present box (with `boxes`).
+
+    Obstacle indices (`Nearest.index`, `Trajectory.nearest_obstacle`) run over the capsules
+    first, then the boxes: box k is index O + k.
     """
 
     capsules: Capsule
     mask: jax.Array
     spheres: bool = dataclasses.field(default=False, metadata=dict(static=True))
+    boxes: Box | None = None
+    box_mask: jax.Array | None = None
 
     @property
     def capacity(self) -> int:
+        """Capsule slots O (the boxes have their own, `box_capacity`)."""
         return int(np.shape(self.mask)[-1])
 
+    @property
+    def box_capacity(self) -> int:
+        return 0 if self.box_mask is None else int(np.shape(self.box_mask)[-1])
 
-def obstacles(capsules: Capsule, mask=None, capacity: int | None = None) -> Obstacles:
-    """Validated obstacle set from capsules (..., O), optionally padded to `capacity`.
 
-    Padding adds masked-out zero-size spheres at the origin; a fixed capacity keeps one
-    compiled monitor for any number of obstacles up to it. An empty set (O = 0, capacity 0 or
-    None) is valid: every entry point then reports no contact (distance `NO_CONTACT`).
+def _has_boxes(obs: Obstacles) -> bool:
+    """Static: the set has a box block with at least one slot."""
+    return obs.boxes is not None and obs.box_capacity > 0
+
+
+def obstacles(capsules: Capsule | None = None, mask=None, capacity: int | None = None, *,
+              boxes: Box | None = None, box_mask=None,
+              box_capacity: int | None = None) -> Obstacles:
+    """Validated obstacle set from capsules (..., O) and / or boxes (..., B), each block
+    optionally padded to its capacity.
+
+    Padding adds masked-out zero-size spheres (boxes) at the origin; a fixed capacity keeps
+    one compiled monitor for any number of obstacles up to it. An empty set (O = 0, capacity 0
+    or None, no boxes) is valid: every entry point then reports no contact (distance
+    `NO_CONTACT`).
 
     Args:
-        capsules: Capsule (..., O), metres.
+        capsules: Capsule (..., O), metres; None with `boxes`: no capsules (O = 0).
         mask: optional bool (..., O), True for a present obstacle (default: all present).
-        capacity: optional int >= O: the obstacle axis is padded to it.
+        capacity: optional int >= O: the capsule axis is padded to it.
+        boxes: optional Box (..., B) (`jaxdmp.boxes.box`); leading dimensions broadcast with
+            the capsules'.
+        box_mask: optional bool (..., B) (default: all present).
+        box_capacity: optional int >= B: the box axis is padded to it.
     """
+    if boxes is None and (box_mask is not None or box_capacity is not None):
+        raise ValueError("box_mask, box_capacity: given without boxes")
+    bx = None
+    if boxes is not None:
+        bx = check_box(boxes, "boxes")
+        if np.ndim(bx.center) < 2:
+            raise ValueError("boxes: need a box axis, shape (..., B), got a single box (add "
+                             "one with jax.tree.map(lambda v: v[None], box))")
+    if capsules is None:
+        if bx is None:
+            raise TypeError("obstacles: give capsules, boxes, or both")
+        dtype = _checks.float_dtype(_checks.as_array("boxes.center", bx.center))
+        lead = tuple(np.shape(bx.center)[:-2])
+        capsules = Capsule(np.zeros((*lead, 0, 3), dtype), np.zeros((*lead, 0, 3), dtype),
+                           np.zeros((*lead, 0), dtype))
+    caps_obs = _capsule_block(capsules, mask, capacity)
+    if bx is None:
+        return caps_obs
+    return dataclasses.replace(caps_obs, **_box_block(bx, box_mask, box_capacity,
+                                                      caps_obs.mask.shape[:-1]))
+
+
+def _box_block(bx: Box, box_mask, box_capacity, lead) -> dict:
+    """The padded, masked box block of `obstacles` (fields boxes, box_mask)."""
+    shape = tuple(np.shape(bx.center)[:-1])
+    if _checks._broadcast(tuple(shape[:-1]), tuple(lead)) is None:
+        raise ValueError(f"boxes: batch shape {shape[:-1]} does not broadcast with the "
+                         f"capsules' {tuple(lead)}")
+    if box_mask is None:
+        box_mask = np.ones(shape, bool)
+    box_mask = _check_mask(box_mask, shape, "box_mask")
+    if _checks._broadcast(tuple(np.shape(box_mask)), shape) != shape:
+        raise ValueError(f"box_mask: shape {tuple(np.shape(box_mask))} does not broadcast to "
+                         f"the boxes' {shape}")
+    dtype = _checks.float_dtype(_checks.as_array("boxes.center", bx.center))
+    c = jnp.asarray(bx.center, dtype)
+    rot = jnp.asarray(bx.rotation, dtype)
+    h = jnp.asarray(bx.half_extents, dtype)
+    m = jnp.broadcast_to(jnp.asarray(box_mask), shape)
+    if box_capacity is not None:
+        box_capacity = _checks.as_int("box_capacity", box_capacity, minimum=0)
+        extra = box_capacity - shape[-1]
+        if extra < 0:
+            raise ValueError(f"box_capacity: {box_capacity} is below the {shape[-1]} boxes "
+                             "given")
+        pad = [(0, 0)] * (len(shape) - 1) + [(0, extra)]
+        eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (*shape[:-1], extra, 3, 3))
+        c, h = jnp.pad(c, [*pad, (0, 0)]), jnp.pad(h, [*pad, (0, 0)])
+        rot = jnp.concatenate([rot, eye], axis=-3)
+        m = jnp.pad(m, pad)
+    return dict(boxes=Box(c, rot, h), box_mask=m)
+
+
+def _capsule_block(capsules, mask, capacity) -> Obstacles:
+    """The capsule block of `obstacles`."""
     caps = as_capsule(capsules, "capsules")
     shape = _batch_shape(caps)
     if not shape:
@@ -139,6 +224,17 @@ def _check_obstacles(obs, name: str = "obstacles") -> None:
     if obs.spheres and _checks.is_concrete(c.a) and _checks.is_concrete(c.b) \
             and not _all_spheres(c):
         raise ValueError(f"{name}: spheres=True but some capsules have a != b")
+    if (obs.boxes is None) != (obs.box_mask is None):
+        raise ValueError(f"{name}: boxes and box_mask go together (see jaxdmp.obstacles)")
+    if obs.boxes is not None:
+        check_box(obs.boxes, f"{name}.boxes")
+        bshape = tuple(np.shape(obs.boxes.center)[:-1])
+        if not bshape:
+            raise ValueError(f"{name}.boxes: need a box axis, shape (..., B)")
+        _check_mask(obs.box_mask, bshape, f"{name}.box_mask")
+        if _checks._broadcast(bshape[:-1], tuple(shape[:-1])) is None:
+            raise ValueError(f"{name}.boxes: batch shape {bshape[:-1]} does not broadcast "
+                             f"with the capsules' {tuple(shape[:-1])}")
 
 
 def _nonempty(obs: Obstacles) -> Obstacles:
@@ -152,7 +248,8 @@ def _nonempty(obs: Obstacles) -> Obstacles:
     dtype = _checks.float_dtype(c.a, c.b, c.radius)
     zero = np.zeros((*lead, 1), dtype)
     point = np.zeros((*lead, 1, 3), dtype)
-    return Obstacles(Capsule(point, point, zero), np.zeros((*lead, 1), bool), True)
+    return dataclasses.replace(obs, capsules=Capsule(point, point, zero),
+                               mask=np.zeros((*lead, 1), bool), spheres=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,11 +276,13 @@ class MonitorResult(NamedTuple):
     Attributes:
         kinematics: ArmKinematics with leading (..., A).
         obstacle: Nearest (..., A, Lm): per monitored link its nearest obstacle (index into
-            the obstacle axis), separation (point_x on the link, point_y on the obstacle).
+            the capsule axis, O + k for box k), separation (point_x on the link, point_y on
+            the obstacle).
         self_collision: Separation (..., A, P) for the arm's self pairs (None if off).
         arm_arm: Nearest (..., A, Lm): per monitored link the nearest link of another arm;
             index = other_arm * L + link (None if off or A == 1).
-        all_obstacles: Separation (..., A, Lm, O), NO_CONTACT where masked (None if off).
+        all_obstacles: Separation (..., A, Lm, O + B) (the capsules, then the boxes),
+            NO_CONTACT where masked (None if off).
         clearance: (..., A) the smallest signed distance over all of the above, metres.
     """
 
@@ -227,6 +326,18 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
     head = lambda v: v[..., :cut]  # noqa: E731
     near = Nearest(index, _stacked(jax.tree.map(head, (
         jnp.where(valid, head(d), jnp.asarray(NO_CONTACT, d.dtype)), px, py, n))), valid)
+    if _has_boxes(obs):  # each link's nearest box, where it is nearer than every capsule
+        bx, bmask = _boxes_for_arms(obs, dtype)
+        bi, bv, (bd, bpx, bpy, bn) = _nearest_boxes(mon, bx, bmask[..., None, :])
+        take = bd < near.separation.distance
+        stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
+        sep = near.separation
+        near = Nearest(
+            jnp.where(take, bi + obs.mask.shape[-1], near.index).astype(near.index.dtype),
+            Separation(jnp.where(take, bd, sep.distance),
+                       *(jnp.where(take[..., None], stack(u), w) for u, w in (
+                           (bpx, sep.point_x), (bpy, sep.point_y), (bn, sep.normal)))),
+            near.valid | bv)
     clear = jnp.min(near.separation.distance, axis=-1)
 
     selfsep = None
@@ -258,7 +369,34 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
         allsep = _separation(xe, ye)
         far = jnp.asarray(NO_CONTACT, dtype)
         allsep = allsep._replace(distance=jnp.where(omask, allsep.distance, far))
+        if _has_boxes(obs):
+            bx, bmask = _boxes_for_arms(obs, dtype)
+            c, rot, h = (jnp.expand_dims(v, -2 - k) for v, k in (
+                (bx.center, 1), (bx.rotation, 2), (bx.half_extents, 1)))  # (..., 1, 1, B)
+            m = jax.tree.map(lambda v: jnp.expand_dims(v, -1 if v.ndim == mon.radius.ndim
+                                                        else -2), mon)  # (..., A, Lm, 1)
+            shape = jnp.broadcast_shapes(m.radius.shape, c.shape[:-1])
+            bc = lambda v, tail: jnp.broadcast_to(v, (*shape, *tail))  # noqa: E731
+            bsep = _capsule_box_separation(bc(m.a, (3,)), bc(m.b, (3,)), bc(m.radius, ()),
+                                           bc(c, (3,)), bc(rot, (3, 3)), bc(h, (3,)))
+            bsep = bsep._replace(distance=jnp.where(jnp.expand_dims(bmask, -2),
+                                                    bsep.distance, far))
+            lead = jnp.broadcast_shapes(allsep.distance.shape[:-1], shape[:-1])
+            allsep = Separation(*(jnp.concatenate(
+                [jnp.broadcast_to(u, (*lead, *u.shape[len(lead):])),
+                 jnp.broadcast_to(w, (*lead, *w.shape[len(lead):]))],
+                axis=-1 if u.ndim == len(lead) + 1 else -2) for u, w in zip(allsep, bsep)))
     return MonitorResult(kin, near, selfsep, armarm, allsep, clear)
+
+
+def _boxes_for_arms(obs: Obstacles, dtype):
+    """The box block shared by the A arms of a scene: Box (..., 1, B) of `dtype`, mask
+    (..., 1, B)."""
+    bx = obs.boxes
+    return (Box(jnp.asarray(bx.center, dtype)[..., None, :, :],
+                jnp.asarray(bx.rotation, dtype)[..., None, :, :, :],
+                jnp.asarray(bx.half_extents, dtype)[..., None, :, :]),
+            jnp.asarray(obs.box_mask)[..., None, :])
 
 
 _monitor_jit = jax.jit(_monitor, static_argnames=("config",))
@@ -420,9 +558,11 @@ class Monitor:
     """
 
     def __init__(self, arm, capacity: int = 64, n_arms: int = 1, bases=None,
-                 config: MonitorConfig = MonitorConfig(), dtype=np.float32):
+                 config: MonitorConfig = MonitorConfig(), dtype=np.float32,
+                 box_capacity: int = 0):
         _check_arm(arm)
         capacity = _checks.as_int("capacity", capacity, minimum=0)  # 0: grows on first add
+        box_capacity = _checks.as_int("box_capacity", box_capacity, minimum=0)
         n_arms = _checks.as_int("n_arms", n_arms, minimum=1)
         _check_config(config, arm)
         try:
@@ -445,6 +585,7 @@ class Monitor:
                 raise ValueError(f"bases: expected shape ({n_arms}, 4, 4), got {bases.shape}")
             self._base = np.broadcast_to(bases, (n_arms, 4, 4)).copy()
         self._alloc(capacity)
+        self._alloc_boxes(box_capacity)
         self._device = None  # (Obstacles, base) on the device, None after a change
         self._result = None
         # The front's kernels close over the arm: its arrays become compile-time constants
@@ -564,9 +705,74 @@ class Monitor:
             raise KeyError(f"handle: no obstacle with handle {handle}")
         return handle
 
+    # ------------------------------------------------------------ boxes
+    def _alloc_boxes(self, capacity):
+        self._device = None
+        self._bc = np.zeros((capacity, 3), self.dtype)
+        self._brot = np.broadcast_to(np.eye(3, dtype=self.dtype), (capacity, 3, 3)).copy()
+        self._bh = np.zeros((capacity, 3), self.dtype)
+        self._bmask = np.zeros((capacity,), bool)
+
+    @property
+    def box_capacity(self) -> int:
+        return self._bmask.shape[0]
+
+    def add_box(self, center, half_extents, rotation=None) -> int:
+        """Adds an oriented box obstacle (center (3,), half_extents (3,) >= 0, metres;
+        rotation (3, 3) world-from-box, default the world axes); returns its box handle (a
+        slot of the box block, apart from the capsules' handles). The box block grows
+        (doubling, one recompile) only when it is full; the first box adds the block."""
+        c = self._host("center", center, (3,))
+        h = self._host("half_extents", half_extents, (3,))
+        if np.any(h < 0):
+            raise ValueError("half_extents: expected values >= 0")
+        rot = self._rotation(rotation)
+        free = np.flatnonzero(~self._bmask)
+        if free.size == 0:
+            old = (self._bc, self._brot, self._bh, self._bmask)
+            self._alloc_boxes(max(1, 2 * self.box_capacity))
+            n = old[0].shape[0]
+            self._bc[:n], self._brot[:n], self._bh[:n], self._bmask[:n] = old
+            free = np.flatnonzero(~self._bmask)
+        k = int(free[0])
+        self._bc[k], self._brot[k], self._bh[k], self._bmask[k] = c, rot, h, True
+        self._device = None
+        return k
+
+    def _rotation(self, rotation):
+        if rotation is None:
+            return np.eye(3, dtype=self.dtype)
+        rot = self._host("rotation", rotation, (3, 3))
+        _checks.rotation_matrix("rotation", rot, self.dtype)
+        return rot
+
+    def move_box(self, handle: int, center, rotation=None):
+        """Moves box `handle` to `center` (3,) and, if given, `rotation` (3, 3)."""
+        k = self._check_box_handle(handle)
+        self._bc[k] = self._host("center", center, (3,))
+        if rotation is not None:
+            self._brot[k] = self._rotation(rotation)
+        self._device = None
+
+    def remove_box(self, handle: int):
+        """Removes box `handle`; its slot is reused by a later `add_box`."""
+        k = self._check_box_handle(handle)
+        self._bmask[k] = False
+        self._device = None
+
+    def _check_box_handle(self, handle) -> int:
+        handle = _checks.as_int("handle", handle)
+        if not (0 <= handle < self.box_capacity and self._bmask[handle]):
+            raise KeyError(f"handle: no box with handle {handle}")
+        return handle
+
     @property
     def obstacles(self) -> Obstacles:
-        return Obstacles(Capsule(self._a, self._b, self._r), self._mask)
+        obs = Obstacles(Capsule(self._a, self._b, self._r), self._mask)
+        if self.box_capacity == 0:
+            return obs
+        return dataclasses.replace(obs, boxes=Box(self._bc, self._brot, self._bh),
+                                   box_mask=self._bmask)
 
     # ------------------------------------------------------------ arms
     def update_pose(self, q, arm: int = 0):

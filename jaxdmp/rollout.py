@@ -150,7 +150,7 @@ class Trajectory(NamedTuple):
 def _moved(obs: Obstacles, velocity, t) -> Obstacles:
     shift = velocity * t
     c = obs.capsules
-    return Obstacles(Capsule(c.a + shift, c.b + shift, c.radius), obs.mask, obs.spheres)
+    return dataclasses.replace(obs, capsules=Capsule(c.a + shift, c.b + shift, c.radius))
 
 
 def _truncated(carry, cut):
@@ -175,8 +175,8 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
     gradient, so each window's loss terms are differentiated through that window only (the
     forward values are unchanged)."""
     dtype = sc.goal.dtype
-    obs = Obstacles(jax.tree.map(lambda v: jnp.asarray(v, dtype), sc.obstacles.capsules),
-                    sc.obstacles.mask, sc.obstacles.spheres)
+    obs = dataclasses.replace(sc.obstacles, capsules=jax.tree.map(
+        lambda v: jnp.asarray(v, dtype), sc.obstacles.capsules))
     times = jnp.arange(steps, dtype=dtype) * dt
     ov_traj = None
     if obstacle_traj is not None and arm is not None:
@@ -276,8 +276,8 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
         elif vel is None:
             world = world0
         else:
-            a, d, inv_dd, r, mask = world0
-            world = (tuple(a[i] + t * vel[i] for i in range(3)), d, inv_dd, r, mask)
+            a, d, inv_dd, r, mask, boxes = world0
+            world = (tuple(a[i] + t * vel[i] for i in range(3)), d, inv_dd, r, mask, boxes)
         x, v, s, (field, clear, near) = _point_step_components(dmp, g, state, goal, x0, world,
                                                               dt, config)
         return ((x, v, s), goal), (x, v, field, clear, goal, near)

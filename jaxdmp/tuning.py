@@ -37,9 +37,11 @@ import numpy as np
 import optax
 
 from jaxdmp import _checks
+from jaxdmp.boxes import Box, point_box
 from jaxdmp.control import ControlConfig, Gains
 from jaxdmp.dmp import DMP, _as_dmp, check_stable
 from jaxdmp.geometry import NO_CONTACT, Capsule, _separation
+from jaxdmp.monitor import _has_boxes
 from jaxdmp.rollout import (
     Scenario,
     Trajectory,
@@ -137,7 +139,16 @@ def _ee_clearance(tr: Trajectory, sc: Scenario, dt, n_batch_dims):
         mask = sc.obstacles.mask
     pt = Capsule(x[..., None, :], x[..., None, :], jnp.zeros(x.shape[:-1] + (1,), dtype))
     d = _separation(pt, caps).distance
-    return jnp.min(jnp.where(mask, d, jnp.asarray(NO_CONTACT, dtype)), axis=-1)
+    d = jnp.min(jnp.where(mask, d, jnp.asarray(NO_CONTACT, dtype)), axis=-1)
+    if _has_boxes(sc.obstacles):  # static boxes: the same at every step
+        bx, bmask = sc.obstacles.boxes, sc.obstacles.box_mask
+        if arms:
+            bx = jax.tree.map(lambda v, k: jnp.expand_dims(v, v.ndim - k), bx,
+                              Box(2, 3, 2))  # an arm axis before the box axis
+            bmask = jnp.expand_dims(bmask, n_batch_dims)
+        _, bd = point_box(x, bx, bmask)
+        d = jnp.minimum(d, jnp.min(bd, axis=-1))
+    return d
 
 
 def _loss_terms(tr: Trajectory, sc: Scenario, dt, w: LossWeights) -> Losses:

@@ -30,6 +30,7 @@ __all__ = [
     "TRAIL_COLOR",
     "animate_rollout",
     "capsule_pose",
+    "draw_boxes",
     "draw_capsules",
     "export_html",
     "meshcat_visualizer",
@@ -196,6 +197,35 @@ def draw_capsules(vis, capsules, path: str, color: int = ARM_COLORS[0], *,
     return names
 
 
+def draw_boxes(vis, boxes, path: str, color: int = 0x888888, *, opacity: float = 1.0,
+               mask=None) -> list[str]:
+    """Draws oriented boxes (`jaxdmp.boxes.Box`, any batch shape) under `vis[path]/<i>`.
+
+    Args:
+        vis: a `meshcat.Visualizer`. boxes: Box (...), metres. path: meshcat path.
+        color: 0xRRGGBB. opacity: in (0, 1]. mask: optional bool (...); False: not drawn.
+    Returns:
+        The node names drawn, in flattened order.
+    """
+    mg = _meshcat().geometry
+    c = np.asarray(boxes.center, np.float64).reshape(-1, 3)
+    rot = np.asarray(boxes.rotation, np.float64).reshape(-1, 3, 3)
+    h = np.asarray(boxes.half_extents, np.float64).reshape(-1, 3)
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(rot)) and np.all(np.isfinite(h))):
+        raise ValueError("boxes: non-finite values")
+    keep = np.ones(c.shape[0], bool) if mask is None else np.broadcast_to(
+        np.asarray(mask, bool), np.shape(boxes.center)[:-1]).reshape(-1)
+    names = []
+    for i in np.flatnonzero(keep):
+        node = vis[path][str(i)]
+        node.set_object(mg.Box(2.0 * np.maximum(h[i], _TINY)), _material(color, opacity))
+        tf = np.eye(4)
+        tf[:3, :3], tf[:3, 3] = rot[i], c[i]
+        node.set_transform(tf)
+        names.append(str(i))
+    return names
+
+
 def _arm_list(arm_capsules) -> list:
     """Arms as a list of Capsules of batch (L,): a Capsule (L,) / (A, L) or a sequence."""
     if arm_capsules is None:
@@ -221,7 +251,7 @@ def _draw_line(vis, path: str, points: np.ndarray, color: int) -> None:
 def show_scene(vis, arm_capsules=None, obstacles=None, goal=None, trail=None, *,
                obstacle_mask=None, path: str = "jaxdmp", goal_radius: float = 0.03,
                obstacle_opacity: float = 0.6, arm_colors: Sequence[int] = ARM_COLORS,
-               clear: bool = True) -> None:
+               clear: bool = True, boxes=None, box_mask=None) -> None:
     """Draws a static scene: arms, obstacles, goal and end-effector trail(s).
 
     Args:
@@ -232,6 +262,8 @@ def show_scene(vis, arm_capsules=None, obstacles=None, goal=None, trail=None, *,
         trail: (T, 3) path, or (A, T, 3) / a list of (T_i, 3), one per arm; drawn as lines.
         obstacle_mask: optional bool (O,); False obstacles are not drawn.
         path: meshcat path of the scene; with `clear` it is deleted first.
+        boxes, box_mask: optional Box (B,) obstacles (`Obstacles.boxes`) and their mask,
+            drawn under `<path>/boxes/<k>`.
     """
     _meshcat()
     if clear:
@@ -241,6 +273,9 @@ def show_scene(vis, arm_capsules=None, obstacles=None, goal=None, trail=None, *,
     if obstacles is not None:
         draw_capsules(vis, obstacles, f"{path}/obstacles", OBSTACLE_COLOR,
                       opacity=obstacle_opacity, mask=obstacle_mask)
+    if boxes is not None:
+        draw_boxes(vis, boxes, f"{path}/boxes", OBSTACLE_COLOR, opacity=obstacle_opacity,
+                   mask=box_mask)
     if goal is not None:
         _draw_goal(vis, f"{path}/goal", _points_np(goal, "goal", 1), goal_radius)
     if trail is not None:

@@ -252,6 +252,19 @@ def test_static_html_renders_in_headless_chromium(vis, tmp_path):
     _assert_rendered(_screenshot(html, tmp_path), arms=2)
 
 
+def test_boxes_render_in_headless_chromium(vis, tmp_path):
+    """Box obstacles alone (no capsule obstacles): the obstacle colour is on the page."""
+    from jaxdmp.boxes import box
+
+    table = box(np.array([[0.6, 0.0, 0.2], [0.0, 0.6, 0.5]]),
+                np.array([[0.3, 0.4, 0.02], [0.1, 0.1, 0.25]]))
+    show_scene(vis, _arm(), None, goal=np.array([0.5, -0.2, 0.6]), goal_radius=0.06,
+               boxes=table, box_mask=np.array([True, True]))
+    set_camera(vis, [1.3, 1.1, 1.0])
+    html = export_html(vis, tmp_path / "boxes.html")
+    _assert_rendered(_screenshot(html, tmp_path))
+
+
 def test_animation_html_renders_in_headless_chromium(tmp_path):
     caps, ee = _rollout()
     # A visualizer of its own: the animation stays on the scene root until replaced.
