@@ -81,12 +81,14 @@ def cover(cells, size: float) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(centres), np.asarray(radii)
 
 
-def sphere_sdf(pts, centres, radii, chunk=2048) -> np.ndarray:
+def sphere_sdf(pts, centres, radii, chunk=64) -> np.ndarray:
+    """(N,) signed distance of points to the union of spheres (chunked: (chunk, K) at once)."""
     out = np.empty(len(pts))
+    cc = np.sum(centres * centres, axis=-1)
     for i in range(0, len(pts), chunk):
         p = pts[i:i + chunk]
-        out[i:i + chunk] = np.min(np.linalg.norm(p[:, None] - centres[None], axis=-1)
-                                  - radii[None], axis=1)
+        sq = np.sum(p * p, -1)[:, None] - 2.0 * p @ centres.T + cc[None]
+        out[i:i + chunk] = np.min(np.sqrt(np.maximum(sq, 0.0)) - radii[None], axis=1)
     return out
 
 
@@ -109,8 +111,8 @@ def clearance_error(cells, centres, radii, pts) -> float:
 
 def sphere_model(cells, target: float, pts) -> dict:
     """The coarsest grid whose clearance error is within `target` (bisection on the size)."""
-    lo, hi = 1e-3, 0.5
-    for _ in range(24):
+    lo, hi = 5e-3, 0.2
+    for _ in range(12):  # a cell size within 0.3 % of the coarsest that meets the target
         mid = np.sqrt(lo * hi)
         ok = clearance_error(cells, *cover(cells, mid), pts) <= target
         lo, hi = (mid, hi) if ok else (lo, mid)
