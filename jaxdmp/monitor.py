@@ -665,6 +665,9 @@ class Monitor:
         if np.ndim(obstacles.mask) != 1:
             raise ValueError(f"obstacles: expected one set (O,), got mask shape "
                              f"{np.shape(obstacles.mask)}")
+        if obstacles.box_mask is not None and np.any(_checks.host_values(obstacles.box_mask)):
+            raise ValueError("obstacles: add_obstacles adds the capsules of a set; add its "
+                             "boxes with add_box")
         keep = _checks.host_values(obstacles.mask)
         if keep is None:
             raise TypeError("obstacles: the Monitor stores values on the host; got traced "
