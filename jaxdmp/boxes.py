@@ -21,7 +21,7 @@ smooth minimum the t-derivative vanishes; at a kink the kink is tracked), checke
 central differences. Fixed work per pair (8 + 7 + 17 candidates), no iteration.
 
 Boxes as obstacles: `jaxdmp.obstacles(..., boxes=Box (..., B), box_mask=...)` holds them in
-their own padded, masked block beside the capsules; `_nearest_boxes` gives each link its
+their own padded, masked block beside the capsules; `nearest_boxes` gives each link its
 nearest box (the selection by value, then the winner's exact, differentiable separation), for
 the monitor, the steering field and the safety layer.
 """
@@ -38,6 +38,8 @@ import numpy as np
 from jaxdmp import _checks
 from jaxdmp.geometry import NO_CONTACT, Capsule, Separation, _argmin_last, as_capsule
 
+# nearest_boxes, all_box_distances: the kernels' internal entry points (no validation), for
+# the monitor and the controller; not part of the public API.
 __all__ = ["Box", "box", "capsule_box_separation", "check_box", "point_box"]
 
 
@@ -242,7 +244,7 @@ def _unpacked_boxes(p):
     return p[..., 0:3], p[..., 3:12].reshape(*p.shape[:-1], 3, 3), p[..., 12:15]
 
 
-def _all_distances(x: Capsule, boxes: Box):
+def all_box_distances(x: Capsule, boxes: Box):
     """(..., N, M) distances of every capsule of x (..., N) to every box (..., M), values only
     (the selection's: no derivatives)."""
     sg = jax.lax.stop_gradient
@@ -254,7 +256,7 @@ def _all_distances(x: Capsule, boxes: Box):
                         bc(h, (3,))).distance
 
 
-def _nearest_boxes(x: Capsule, boxes: Box, mask, x_parts=None, d_all=None):
+def nearest_boxes(x: Capsule, boxes: Box, mask, x_parts=None, d_all=None):
     """Per capsule of x (..., N) its nearest valid box of `boxes` (..., M) (both batch
     shapes broadcast once an N axis is inserted before the boxes' M axis; mask broadcastable
     to (..., N, M)).
@@ -264,13 +266,13 @@ def _nearest_boxes(x: Capsule, boxes: Box, mask, x_parts=None, d_all=None):
     (no gradient through the choice), the winner's separation exact and differentiable;
     distance `NO_CONTACT` where no box is valid. `x_parts`: x's endpoints (a, b) as 3-tuples
     of component arrays, which the exact separation then reads (cotangents as components).
-    `d_all`: `_all_distances(x, boxes)` where the caller has it (a second selection with
+    `d_all`: `all_box_distances(x, boxes)` where the caller has it (a second selection with
     another mask reuses the first's).
     """
     dtype = x.radius.dtype
     packed = _packed_boxes(boxes, dtype)  # (..., M, 15)
     if d_all is None:
-        d_all = _all_distances(x, boxes)
+        d_all = all_box_distances(x, boxes)
     d_all = jnp.where(mask, d_all, jnp.inf)
     index, d_min = _argmin_last(d_all)  # (..., N)
     valid = jnp.isfinite(d_min)

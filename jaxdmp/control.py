@@ -38,8 +38,7 @@ import numpy as np
 from jaxdmp import _checks
 from jaxdmp._fusion import materialize
 from jaxdmp.arm import Arm, ControlKinematics, _controller_fk, _controller_kinematics
-from jaxdmp.boxes import _all_distances as _all_box_distances
-from jaxdmp.boxes import _nearest_boxes, point_box
+from jaxdmp.boxes import all_box_distances, nearest_boxes, point_box
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
 from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
 from jaxdmp.geometry import (
@@ -53,7 +52,7 @@ from jaxdmp.geometry import (
     _tiny_length,
 )
 from jaxdmp.kinematics import _take_static
-from jaxdmp.monitor import Obstacles, _boxes_for_arms, _has_boxes
+from jaxdmp.monitor import Obstacles, boxes_for_arms, has_boxes
 from jaxdmp.orientation import OrientationState, _exp, _multiply, _normalize
 from jaxdmp.orientation import _acceleration as _orientation_acceleration
 from jaxdmp.orientation import _from_matrix as _quaternion_from_matrix
@@ -448,7 +447,7 @@ def _components(obs: Obstacles, dtype):
     a = tuple(c.a[..., i] for i in range(3))
     d = tuple(c.b[..., i] - c.a[..., i] for i in range(3))
     boxes = None
-    if _has_boxes(obs):
+    if has_boxes(obs):
         boxes = (jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.boxes), obs.box_mask)
     return a, d, _inverse_length_sq(d), c.radius, obs.mask, boxes
 
@@ -648,7 +647,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # element.
         vsplit = tuple(materialize(c) for c in split(state.v))
         world = _components(Obstacles(caps, mask), dtype)[:5] + (
-            _boxes_for_arms(obs, dtype) if _has_boxes(obs) else None,)
+            boxes_for_arms(obs, dtype) if has_boxes(obs) else None,)
         field, ee_dist = _field_components(kin.x, vsplit, world, ga, config.ee_radius,
                                            by_adds=True, turn=dt / tau_s)
         field = jnp.stack(field, axis=-1)
@@ -696,15 +695,15 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         d_links = d
         near_index, near_valid = index, valid
         obs_caps, obs_mask, obs_spheres = caps, mask[..., None, :], spheres
-    boxes = _has_boxes(obs)
+    boxes = has_boxes(obs)
     if boxes:
         # Every link against its nearest box (a block of its own: one more damper row per
         # link for the safety layer; the push takes whichever of box and capsule is nearer).
         # Indices: the capsules, the boxes, then the other arms' links.
-        b_boxes, b_mask = _boxes_for_arms(obs, dtype)
+        b_boxes, b_mask = boxes_for_arms(obs, dtype)
         b_mask = b_mask[..., None, :]  # (..., 1, 1, B) against the links (..., A, L)
-        b_all = _all_box_distances(links, b_boxes)  # (..., A, L, B), values only
-        b_index, b_valid, (b_d, b_c, _, b_normal) = _nearest_boxes(
+        b_all = all_box_distances(links, b_boxes)  # (..., A, L, B), values only
+        b_index, b_valid, (b_d, b_c, _, b_normal) = nearest_boxes(
             links, b_boxes, b_mask, (kin.a, kin.b), b_all)
         near_index = jnp.where(near_index >= n_obs, near_index + obs.box_capacity,
                                near_index)
@@ -772,7 +771,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             valid_rows.append(b_valid)
             if config.obstacle_rows == 2:  # each link's next nearest box
                 b_others = b_mask & (jnp.arange(obs.box_capacity) != b_index[..., None])
-                _, b_valid2, (b_d2, b_c2, _, b_normal2) = _nearest_boxes(
+                _, b_valid2, (b_d2, b_c2, _, b_normal2) = nearest_boxes(
                     links, b_boxes, b_others, (kin.a, kin.b), b_all)
                 rows = jnp.concatenate(
                     [rows, distance_rows(b_normal2, kin.point_columns(b_c2), dof)], -2)

@@ -19,8 +19,7 @@ import numpy as np
 
 from jaxdmp import _checks
 from jaxdmp.arm import ArmKinematics
-from jaxdmp.boxes import Box, _nearest_boxes, check_box
-from jaxdmp.boxes import _capsule_box as _capsule_box_separation
+from jaxdmp.boxes import Box, capsule_box_separation, check_box, nearest_boxes
 from jaxdmp.geometry import (
     NO_CONTACT,
     Capsule,
@@ -70,7 +69,8 @@ class Obstacles:
         box_mask: (..., B) bool, True for a present box (with `boxes`).
 
     Obstacle indices (`Nearest.index`, `Trajectory.nearest_obstacle`) run over the capsules
-    first, then the boxes: box k is index O + k.
+    first, then the boxes: box k is index O + k, O the capsule slots the kernels see (an
+    empty capsule block, capacity 0, is one masked stand-in slot there: box k is then 1 + k).
     """
 
     capsules: Capsule
@@ -89,7 +89,7 @@ class Obstacles:
         return 0 if self.box_mask is None else int(np.shape(self.box_mask)[-1])
 
 
-def _has_boxes(obs: Obstacles) -> bool:
+def has_boxes(obs: Obstacles) -> bool:
     """Static: the set has a box block with at least one slot."""
     return obs.boxes is not None and obs.box_capacity > 0
 
@@ -326,9 +326,9 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
     head = lambda v: v[..., :cut]  # noqa: E731
     near = Nearest(index, _stacked(jax.tree.map(head, (
         jnp.where(valid, head(d), jnp.asarray(NO_CONTACT, d.dtype)), px, py, n))), valid)
-    if _has_boxes(obs):  # each link's nearest box, where it is nearer than every capsule
-        bx, bmask = _boxes_for_arms(obs, dtype)
-        bi, bv, (bd, bpx, bpy, bn) = _nearest_boxes(mon, bx, bmask[..., None, :])
+    if has_boxes(obs):  # each link's nearest box, where it is nearer than every capsule
+        bx, bmask = boxes_for_arms(obs, dtype)
+        bi, bv, (bd, bpx, bpy, bn) = nearest_boxes(mon, bx, bmask[..., None, :])
         take = bd < near.separation.distance
         stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
         sep = near.separation
@@ -369,19 +369,17 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
         allsep = _separation(xe, ye)
         far = jnp.asarray(NO_CONTACT, dtype)
         allsep = allsep._replace(distance=jnp.where(omask, allsep.distance, far))
-        if _has_boxes(obs):
-            bx, bmask = _boxes_for_arms(obs, dtype)
+        if has_boxes(obs):
+            bx, bmask = boxes_for_arms(obs, dtype)
             c, rot, h = (jnp.expand_dims(v, -2 - k) for v, k in (
                 (bx.center, 1), (bx.rotation, 2), (bx.half_extents, 1)))  # (..., 1, 1, B)
             m = jax.tree.map(lambda v: jnp.expand_dims(v, -1 if v.ndim == mon.radius.ndim
                                                         else -2), mon)  # (..., A, Lm, 1)
-            shape = jnp.broadcast_shapes(m.radius.shape, c.shape[:-1])
-            bc = lambda v, tail: jnp.broadcast_to(v, (*shape, *tail))  # noqa: E731
-            bsep = _capsule_box_separation(bc(m.a, (3,)), bc(m.b, (3,)), bc(m.radius, ()),
-                                           bc(c, (3,)), bc(rot, (3, 3)), bc(h, (3,)))
+            bsep = capsule_box_separation(m, Box(c, rot, h))  # (..., A, Lm, B)
             bsep = bsep._replace(distance=jnp.where(jnp.expand_dims(bmask, -2),
                                                     bsep.distance, far))
-            lead = jnp.broadcast_shapes(allsep.distance.shape[:-1], shape[:-1])
+            lead = jnp.broadcast_shapes(allsep.distance.shape[:-1],
+                                        bsep.distance.shape[:-1])
             allsep = Separation(*(jnp.concatenate(
                 [jnp.broadcast_to(u, (*lead, *u.shape[len(lead):])),
                  jnp.broadcast_to(w, (*lead, *w.shape[len(lead):]))],
@@ -389,7 +387,7 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
     return MonitorResult(kin, near, selfsep, armarm, allsep, clear)
 
 
-def _boxes_for_arms(obs: Obstacles, dtype):
+def boxes_for_arms(obs: Obstacles, dtype):
     """The box block shared by the A arms of a scene: Box (..., 1, B) of `dtype`, mask
     (..., 1, B)."""
     bx = obs.boxes

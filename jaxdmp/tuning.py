@@ -41,7 +41,7 @@ from jaxdmp.boxes import Box, point_box
 from jaxdmp.control import ControlConfig, Gains
 from jaxdmp.dmp import DMP, _as_dmp, check_stable
 from jaxdmp.geometry import NO_CONTACT, Capsule, _separation
-from jaxdmp.monitor import _has_boxes
+from jaxdmp.monitor import has_boxes
 from jaxdmp.rollout import (
     Scenario,
     Trajectory,
@@ -140,7 +140,7 @@ def _ee_clearance(tr: Trajectory, sc: Scenario, dt, n_batch_dims):
     pt = Capsule(x[..., None, :], x[..., None, :], jnp.zeros(x.shape[:-1] + (1,), dtype))
     d = _separation(pt, caps).distance
     d = jnp.min(jnp.where(mask, d, jnp.asarray(NO_CONTACT, dtype)), axis=-1)
-    if _has_boxes(sc.obstacles):  # static boxes: the same at every step
+    if has_boxes(sc.obstacles):  # static boxes: the same at every step
         bx, bmask = sc.obstacles.boxes, sc.obstacles.box_mask
         if arms:
             bx = jax.tree.map(lambda v, k: jnp.expand_dims(v, v.ndim - k), bx,
