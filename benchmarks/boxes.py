@@ -97,7 +97,8 @@ def main(quick: bool = False) -> dict:
 def mixed_sets(quick: bool) -> dict:
     """The controller's cost with mixed obstacle sets: a jitted Gen3 rollout (the default
     safety layer) of B scenes x 20 steps with 16 spheres, 16 spheres + 4 boxes, 4 boxes
-    alone (the same spheres masked out), us per arm-step, compile apart."""
+    alone (the same spheres masked out), 16 spheres + 2 ellipsoids, and all three kinds,
+    us per arm-step, compile apart."""
     import dataclasses
 
     from benchmarks.rollouts import arm_scene
@@ -113,9 +114,18 @@ def mixed_sets(quick: bool) -> dict:
     rot = (q * np.sign(np.linalg.det(q))[..., None, None]).astype(np.float32)
     with_boxes = dataclasses.replace(sc.obstacles, boxes=boxes.Box(centre, rot, half),
                                      box_mask=np.ones((n, 4), bool))
+    from jaxdmp import superquadrics
+
+    semi = rng.uniform(0.03, 0.12, (n, 2, 3)).astype(np.float32)
+    ell = superquadrics.Superquadric(centre[:, :2] + np.float32(0.05), rot[:, :2], semi,
+                                     np.ones((n, 2, 2), np.float32))
+    sq_block = dict(superquadrics=ell, superquadric_mask=np.ones((n, 2), bool))
     sets = {"16 spheres": sc.obstacles, "16 spheres + 4 boxes": with_boxes,
             "4 boxes (spheres masked out)": dataclasses.replace(
-                with_boxes, mask=np.zeros((n, 16), bool))}
+                with_boxes, mask=np.zeros((n, 16), bool)),
+            "16 spheres + 2 ellipsoids": dataclasses.replace(sc.obstacles, **sq_block),
+            "16 spheres + 4 boxes + 2 ellipsoids": dataclasses.replace(with_boxes,
+                                                                        **sq_block)}
     dmp, gains = jaxdmp.dmp_params(dtype=np.float32), jaxdmp.gains(dtype=np.float32)
     rows = []
     for name, obs in sets.items():

@@ -21,9 +21,9 @@ smooth minimum the t-derivative vanishes; at a kink the kink is tracked), checke
 central differences. Fixed work per pair (8 + 7 + 17 candidates), no iteration.
 
 Boxes as obstacles: `jaxdmp.obstacles(..., boxes=Box (..., B), box_mask=...)` holds them in
-their own padded, masked block beside the capsules; `nearest_boxes` gives each link its
+their own padded, masked block beside the capsules; `jaxdmp.solids` gives each link its
 nearest box (the selection by value, then the winner's exact, differentiable separation), for
-the monitor, the steering field and the safety layer.
+the monitor, the steering field and the safety layer, as for every solid kind.
 """
 
 from __future__ import annotations
@@ -36,11 +36,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
-from jaxdmp.geometry import NO_CONTACT, Capsule, Separation, _argmin_last, as_capsule
+from jaxdmp.geometry import Capsule, Separation, as_capsule
 
-# nearest_boxes, all_box_distances: the kernels' internal entry points (no validation), for
-# the monitor and the controller; not part of the public API.
-__all__ = ["Box", "box", "capsule_box_separation", "check_box", "point_box"]
+__all__ = ["Box", "box", "capsule_box_separation", "check_box"]
 
 
 @jax.tree_util.register_dataclass
@@ -229,81 +227,3 @@ def check_box(bx, name: str = "box") -> Box:
         raise ValueError(f"{name}: center, half_extents and rotation must share their batch "
                          f"shape, got {shapes}")
     return bx
-
-
-def _packed_boxes(bx: Box, dtype) -> jax.Array:
-    """Box (...) -> (..., 15) rows [center, rotation (row-major), half extents]: one array
-    to gather (see `geometry._packed`)."""
-    rot = jnp.asarray(bx.rotation, dtype)
-    return jnp.concatenate([jnp.asarray(bx.center, dtype),
-                            rot.reshape(*rot.shape[:-2], 9),
-                            jnp.asarray(bx.half_extents, dtype)], axis=-1)
-
-
-def _unpacked_boxes(p):
-    return p[..., 0:3], p[..., 3:12].reshape(*p.shape[:-1], 3, 3), p[..., 12:15]
-
-
-def all_box_distances(x: Capsule, boxes: Box):
-    """(..., N, M) distances of every capsule of x (..., N) to every box (..., M), values only
-    (the selection's: no derivatives)."""
-    sg = jax.lax.stop_gradient
-    c, rot, h = _unpacked_boxes(sg(_packed_boxes(boxes, x.radius.dtype))[..., None, :, :])
-    a, b, r = sg(x.a)[..., :, None, :], sg(x.b)[..., :, None, :], sg(x.radius)[..., :, None]
-    shape = jnp.broadcast_shapes(a.shape[:-1], c.shape[:-1], r.shape)  # (..., N, M)
-    bc = lambda v, tail: jnp.broadcast_to(v, (*shape, *tail))  # noqa: E731
-    return _capsule_box(bc(a, (3,)), bc(b, (3,)), bc(r, ()), bc(c, (3,)), bc(rot, (3, 3)),
-                        bc(h, (3,))).distance
-
-
-def nearest_boxes(x: Capsule, boxes: Box, mask, x_parts=None, d_all=None):
-    """Per capsule of x (..., N) its nearest valid box of `boxes` (..., M) (both batch
-    shapes broadcast once an N axis is inserted before the boxes' M axis; mask broadcastable
-    to (..., N, M)).
-
-    Returns (index (..., N) int32, valid (..., N), (distance, point_x 3-tuple, point_y
-    3-tuple, normal 3-tuple)) like `geometry._nearest_components`: the selection is by value
-    (no gradient through the choice), the winner's separation exact and differentiable;
-    distance `NO_CONTACT` where no box is valid. `x_parts`: x's endpoints (a, b) as 3-tuples
-    of component arrays, which the exact separation then reads (cotangents as components).
-    `d_all`: `all_box_distances(x, boxes)` where the caller has it (a second selection with
-    another mask reuses the first's).
-    """
-    dtype = x.radius.dtype
-    packed = _packed_boxes(boxes, dtype)  # (..., M, 15)
-    if d_all is None:
-        d_all = all_box_distances(x, boxes)
-    d_all = jnp.where(mask, d_all, jnp.inf)
-    index, d_min = _argmin_last(d_all)  # (..., N)
-    valid = jnp.isfinite(d_min)
-    packed = jnp.broadcast_to(packed, (*index.shape[:-1], *packed.shape[-2:]))
-    win = jnp.take_along_axis(packed, index[..., None], axis=-2)  # (..., N, 15)
-    lead = index.shape
-    if x_parts is None:
-        xa, xb = (jnp.broadcast_to(v, (*lead, 3)) for v in (x.a, x.b))
-    else:
-        xa, xb = (jnp.broadcast_to(jnp.stack(e, axis=-1), (*lead, 3)) for e in x_parts)
-    cw, rw, hw = _unpacked_boxes(win)
-    sep = _capsule_box(xa, xb, jnp.broadcast_to(x.radius, lead), cw, rw, hw)
-    d = jnp.where(valid, sep.distance, jnp.asarray(NO_CONTACT, dtype))
-    split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
-    return index, valid, (d, split(sep.point_x), split(sep.point_y), split(sep.normal))
-
-
-def point_box(x, boxes: Box, mask):
-    """Each box's closest surface point seen from points x (..., 3) (for the steering
-    field): boxes (..., M) broadcast with x's batch, mask (..., M).
-
-    Returns (to_surface (..., M, 3), the vector from x to the box's closest surface point
-    (inside: to the nearest face), distance (..., M) signed, NO_CONTACT where masked)."""
-    dtype = jnp.asarray(x).dtype
-    c, rot, h = (jnp.asarray(v, dtype) for v in (boxes.center, boxes.rotation,
-                                                 boxes.half_extents))
-    p = jnp.asarray(x)[..., None, :]
-    shape = jnp.broadcast_shapes(p.shape[:-1], c.shape[:-1])
-    bc = lambda v, tail: jnp.broadcast_to(v, (*shape, *tail))  # noqa: E731
-    sep = _capsule_box(bc(p, (3,)), bc(p, (3,)), jnp.zeros(shape, dtype), bc(c, (3,)),
-                       bc(rot, (3, 3)), bc(h, (3,)))
-    mask = jnp.broadcast_to(jnp.asarray(mask), shape)
-    dist = jnp.where(mask, sep.distance, jnp.asarray(NO_CONTACT, dtype))
-    return sep.point_y - sep.point_x, dist

@@ -35,10 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdmp import _checks
+from jaxdmp import _checks, solids
 from jaxdmp._fusion import materialize
 from jaxdmp.arm import Arm, ControlKinematics, _controller_fk, _controller_kinematics
-from jaxdmp.boxes import all_box_distances, nearest_boxes, point_box
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
 from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
 from jaxdmp.geometry import (
@@ -52,7 +51,7 @@ from jaxdmp.geometry import (
     _tiny_length,
 )
 from jaxdmp.kinematics import _take_static
-from jaxdmp.monitor import Obstacles, boxes_for_arms, has_boxes
+from jaxdmp.monitor import Obstacles
 from jaxdmp.orientation import OrientationState, _exp, _multiply, _normalize
 from jaxdmp.orientation import _acceleration as _orientation_acceleration
 from jaxdmp.orientation import _from_matrix as _quaternion_from_matrix
@@ -440,28 +439,27 @@ def point_step(dmp: DMP, g: Gains, state: DMPState, goal, x0, obs: Obstacles, dt
 
 def _components(obs: Obstacles, dtype):
     """Obstacles as component arrays: (a 3-tuple, d = b - a 3-tuple, 1 / d.d (0 for spheres),
-    radius, mask), each (..., O), and the boxes: None, or (Box (..., B) of `dtype`, mask
-    (..., B)). The point rollout works on these (far faster on CPU than (..., 3) arrays);
-    translating obstacles keep d and 1 / d.d."""
+    radius, mask), each (..., O), and the solid blocks: a tuple of (kind, primitives (..., K)
+    of `dtype`, mask (..., K)), one per kind present (`jaxdmp.solids`). The point rollout works
+    on these (far faster on CPU than (..., 3) arrays); translating obstacles keep d and
+    1 / d.d."""
     c = jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.capsules)
     a = tuple(c.a[..., i] for i in range(3))
     d = tuple(c.b[..., i] - c.a[..., i] for i in range(3))
-    boxes = None
-    if has_boxes(obs):
-        boxes = (jax.tree.map(lambda v: jnp.asarray(v, dtype), obs.boxes), obs.box_mask)
-    return a, d, _inverse_length_sq(d), c.radius, obs.mask, boxes
+    blocks = tuple((kind, *solids.block(obs, kind, dtype)) for kind in solids.present(obs))
+    return a, d, _inverse_length_sq(d), c.radius, obs.mask, blocks
 
 
 def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
     """The steering term of a point x from the closest points of every obstacle, and its
-    distances. x, v 3-tuples of (...); world from `_components` (..., O) (its boxes
-    (..., B)); g's arrays (...).
+    distances. x, v 3-tuples of (...); world from `_components` (..., O) (its solid blocks
+    (..., K)); g's arrays (...).
     `by_adds` (static): sum over the obstacles by adds (see `field._steering_toward`).
     `turn`: dt / tau (...) of the step that applies the term (bounds its rotation, see
     `field._bound_turn`), or None for the published term.
-    Returns (field 3-tuple (...), signed distances (..., O + B): the capsules, then the
-    boxes, NO_CONTACT where masked)."""
-    a, d, inv_dd, r, mask, boxes = world
+    Returns (field 3-tuple (...), signed distances (..., O + B + S): the capsules, then the
+    solid blocks, NO_CONTACT where masked)."""
+    a, d, inv_dd, r, mask, blocks = world
     _, gap, gg, inv = _point_axis(x, a, d, inv_dd)
     norm = gg * inv  # |gap|: from the axis to x
     dist = jnp.where(mask, norm - r - radius, jnp.asarray(NO_CONTACT, gg.dtype))
@@ -473,10 +471,10 @@ def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
     to_surface = jnp.abs(norm - r)
     has_a = (to_surface > _tiny_length(gg.dtype)) & (inv > 0)
     ah = tuple(gap[i] * sign for i in range(3))
-    if boxes is not None:
-        # Each box's closest surface point (inside: its nearest face), exact.
-        vec, b_dist = point_box(jnp.stack(x, axis=-1), *boxes)  # (..., B, 3), (..., B)
-        b_mask = jnp.broadcast_to(boxes[1], b_dist.shape)
+    for kind, prims, k_mask in blocks:
+        # Each solid's closest surface point (inside: where the shortest way out leaves it).
+        vec, b_dist = solids.point_closest(kind, jnp.stack(x, axis=-1), prims, k_mask)
+        b_mask = jnp.broadcast_to(k_mask, b_dist.shape)
         vv = jnp.sum(vec * vec, axis=-1)
         tiny = _tiny_length(gg.dtype)
         b_has = vv > tiny * tiny
@@ -485,7 +483,7 @@ def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
         b_dist = jnp.where(b_mask, b_dist - radius, jnp.asarray(NO_CONTACT, gg.dtype))
         lead = jnp.broadcast_shapes(dist.shape[:-1], b_dist.shape[:-1])
 
-        def cat(u, w):  # capsules, then boxes, along the obstacle axis
+        def cat(u, w, lead=lead):  # capsules, then the solids, along the obstacle axis
             return jnp.concatenate([jnp.broadcast_to(u, (*lead, u.shape[-1])),
                                     jnp.broadcast_to(w, (*lead, w.shape[-1]))], axis=-1)
 
@@ -605,7 +603,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         obstacle_velocity: None (static obstacles), or (..., O, 3) each obstacle's
             translation velocity, m/s: the safety layer's dampers then bound the closing
             speed of link and obstacle together (an obstacle that approaches makes the
-            link retreat).
+            link retreat); or (..., O + B + S, 3), every obstacle index (`Obstacles`): the
+            capsules', then the boxes' and the superquadrics' centre velocities.
         qdot_prev: None, or (..., A, dof) the previous step's joint velocity command,
             rad/s: with `config.accel_max`, the safety layer's bound on the command's change.
         orientation: None (the orientation is free), or (goal, start): (..., A, 4) unit
@@ -646,8 +645,9 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # the pad that assembles v's as arrays, not as the field's whole reverse pass per
         # element.
         vsplit = tuple(materialize(c) for c in split(state.v))
-        world = _components(Obstacles(caps, mask), dtype)[:5] + (
-            boxes_for_arms(obs, dtype) if has_boxes(obs) else None,)
+        world = _components(Obstacles(caps, mask), dtype)[:5] + (tuple(
+            (kind, *solids.block(obs, kind, dtype, arm_axis=True))
+            for kind in solids.present(obs)),)
         field, ee_dist = _field_components(kin.x, vsplit, world, ga, config.ee_radius,
                                            by_adds=True, turn=dt / tau_s)
         field = jnp.stack(field, axis=-1)
@@ -695,26 +695,29 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         d_links = d
         near_index, near_valid = index, valid
         obs_caps, obs_mask, obs_spheres = caps, mask[..., None, :], spheres
-    boxes = has_boxes(obs)
-    if boxes:
-        # Every link against its nearest box (a block of its own: one more damper row per
-        # link for the safety layer; the push takes whichever of box and capsule is nearer).
-        # Indices: the capsules, the boxes, then the other arms' links.
-        b_boxes, b_mask = boxes_for_arms(obs, dtype)
-        b_mask = b_mask[..., None, :]  # (..., 1, 1, B) against the links (..., A, L)
-        b_all = all_box_distances(links, b_boxes)  # (..., A, L, B), values only
-        b_index, b_valid, (b_d, b_c, _, b_normal) = nearest_boxes(
-            links, b_boxes, b_mask, (kin.a, kin.b), b_all)
-        near_index = jnp.where(near_index >= n_obs, near_index + obs.box_capacity,
+    # Every link against its nearest solid of each kind (blocks of their own: one more damper
+    # row per link and kind for the safety layer; the push takes the nearest of all).
+    # Indices: the capsules, the solids (`jaxdmp.solids`), then the other arms' links.
+    kinds = solids.present(obs)
+    if kinds:
+        near_index = jnp.where(near_index >= n_obs, near_index + solids.total_capacity(obs),
                                near_index)
-        closer = b_d < d
-        near_index = jnp.where(closer, b_index + n_obs, near_index)
-        near_valid = near_valid | b_valid
+    solid_near = []  # per kind: (kind, prims, mask, all distances, index, valid, d, c, normal)
+    for kind in kinds:
+        prims, k_mask = solids.block(obs, kind, dtype, arm_axis=True)
+        k_mask = k_mask[..., None, :]  # (..., 1, 1, K) against the links (..., A, L)
+        k_all = solids.all_distances(kind, links, prims)  # (..., A, L, K), values only
+        k_index, k_valid, (k_d, k_c, _, k_normal) = solids.nearest(
+            kind, links, prims, k_mask, (kin.a, kin.b), k_all)
+        solid_near.append((kind, prims, k_mask, k_all, k_index, k_valid, k_d, k_c, k_normal))
+        closer = k_d < d
+        near_index = jnp.where(closer, k_index + solids.offset(obs, kind), near_index)
+        near_valid = near_valid | k_valid
         if config.avoidance == "push":
-            c = tuple(jnp.where(closer, u, w) for u, w in zip(b_c, c))
-            normal = tuple(jnp.where(closer, u, w) for u, w in zip(b_normal, normal))
-            valid = valid | b_valid
-        d = jnp.minimum(d, b_d)
+            c = tuple(jnp.where(closer, u, w) for u, w in zip(k_c, c))
+            normal = tuple(jnp.where(closer, u, w) for u, w in zip(k_normal, normal))
+            valid = valid | k_valid
+        d = jnp.minimum(d, k_d)
     qd_max = jnp.asarray(arm.qd_max, dtype)
     lower, upper = jnp.asarray(arm.q_lower, dtype), jnp.asarray(arm.q_upper, dtype)
     q = [state.q[..., j] for j in range(dof)]
@@ -764,19 +767,23 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                 [rows, 2.0 * distance_rows(arm_normal, kin.point_columns(arm_c), dof)], -2)
             d_rows.append(arm_d)
             valid_rows.append(arm_valid)
-        if boxes:  # the boxes' rows, as the capsules': static obstacles, no drift
-            rows = jnp.concatenate([rows, distance_rows(b_normal, kin.point_columns(b_c),
+        solid_rows = []  # (kind, solid index, normal) of each solid row block, for the drift
+        for kind, prims, k_mask, k_all, k_index, k_valid, k_d, k_c, k_normal in solid_near:
+            # Each kind's rows, as the capsules'.
+            rows = jnp.concatenate([rows, distance_rows(k_normal, kin.point_columns(k_c),
                                                         dof)], -2)
-            d_rows.append(b_d)
-            valid_rows.append(b_valid)
-            if config.obstacle_rows == 2:  # each link's next nearest box
-                b_others = b_mask & (jnp.arange(obs.box_capacity) != b_index[..., None])
-                _, b_valid2, (b_d2, b_c2, _, b_normal2) = nearest_boxes(
-                    links, b_boxes, b_others, (kin.a, kin.b), b_all)
+            d_rows.append(k_d)
+            valid_rows.append(k_valid)
+            solid_rows.append((kind, k_index, k_normal))
+            if config.obstacle_rows == 2:  # each link's next nearest of the kind
+                k_others = k_mask & (jnp.arange(k_mask.shape[-1]) != k_index[..., None])
+                k_index2, k_valid2, (k_d2, k_c2, _, k_normal2) = solids.nearest(
+                    kind, links, prims, k_others, (kin.a, kin.b), k_all)
                 rows = jnp.concatenate(
-                    [rows, distance_rows(b_normal2, kin.point_columns(b_c2), dof)], -2)
-                d_rows.append(b_d2)
-                valid_rows.append(b_valid2)
+                    [rows, distance_rows(k_normal2, kin.point_columns(k_c2), dof)], -2)
+                d_rows.append(k_d2)
+                valid_rows.append(k_valid2)
+                solid_rows.append((kind, k_index2, k_normal2))
         d_rows = jnp.concatenate(d_rows, axis=-1)
         valid_rows = jnp.concatenate(valid_rows, axis=-1)
         drift = None
@@ -784,7 +791,10 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             # d_dot = a . qdot + n . v_obstacle: the obstacle's own share of the closing speed
             # (another arm's link: 0, its QP takes its half).
             ov = jnp.asarray(obstacle_velocity, dtype)
-            ov = jnp.broadcast_to(ov[..., None, :, :], (*index.shape[:-1], n_obs, 3))
+            # (..., O, 3): the capsules' alone (the solids static); (..., O + B + S, 3):
+            # every obstacle index, the solids' centre velocities too.
+            n_all = ov.shape[-2]
+            ov = jnp.broadcast_to(ov[..., None, :, :], (*index.shape[:-1], n_all, 3))
             drift = []
             for idx, nrm in near:
                 v_o = jnp.take_along_axis(ov, jnp.minimum(idx, n_obs - 1)[..., None], -2)
@@ -792,8 +802,13 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                                                         for i in range(3)), 0.0))
             if split:  # the other arms' rows: no drift (their own QP takes their half)
                 drift.append(jnp.zeros_like(arm_d))
-            if boxes:
-                drift.extend([jnp.zeros_like(b_d)] * config.obstacle_rows)
+            for kind, k_idx, nrm in solid_rows:
+                if n_all == n_obs:
+                    drift.append(jnp.zeros_like(d_links))
+                    continue
+                v_o = jnp.take_along_axis(ov, (k_idx + solids.offset(obs, kind))[..., None],
+                                          -2)
+                drift.append(sum(nrm[i] * v_o[..., i] for i in range(3)))
             drift = jnp.concatenate(drift, axis=-1)
         pairs = tuple(getattr(arm, "self_pairs", ()))
         if config.self_rows and pairs:

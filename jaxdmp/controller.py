@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdmp import _checks
+from jaxdmp import _checks, solids
 from jaxdmp.arm import Arm, ArmKinematics, _controller_fk, _controller_kinematics
 from jaxdmp.control import ArmState, ControlConfig, Gains, _times, arm_step
 from jaxdmp.dmp import DMP
@@ -252,7 +252,8 @@ def controller_step(arm, dmp: DMP, gains: Gains, state: ControllerState, q, qd, 
         monitor_config: MonitorConfig of the command's `distances` (static), None for none.
         obstacle_velocity: None (obstacles static), or (..., O, 3) each obstacle's
             translation velocity, m/s: the safety layer's dampers count it (an approaching
-            obstacle makes the links retreat).
+            obstacle makes the links retreat); (..., O + B + S, 3): every obstacle index,
+            the solids' centre velocities after the capsules'.
         orientation_dmp: where the state tracks the pose (`controller_state(...,
             goal_orientation=...)`), the orientation DMP (as `rollout`'s); None: the
             position DMP's gains without forcing. Measured qd then also drives its
@@ -283,8 +284,12 @@ def controller_step(arm, dmp: DMP, gains: Gains, state: ControllerState, q, qd, 
     if obstacle_velocity is not None:
         obstacle_velocity = _checks.check_finite("obstacle_velocity", _checks.as_float_array(
             "obstacle_velocity", obstacle_velocity, dtype))
-        _checks.check_shape("obstacle_velocity", obstacle_velocity,
-                            (..., np.shape(obstacles.mask)[-1], 3))
+        n_obs = np.shape(obstacles.mask)[-1]
+        n_all = n_obs + solids.total_capacity(obstacles)
+        if np.shape(obstacle_velocity)[-2:] not in ((n_obs, 3), (n_all, 3)):
+            raise ValueError(f"obstacle_velocity: expected shape (..., {n_obs}, 3) (the "
+                             f"capsules) or (..., {n_all}, 3) (every obstacle index), got "
+                             f"{tuple(np.shape(obstacle_velocity))}")
     odmp = orientation_dmp_for(dmp, orientation_dmp, state.goal_orientation is not None, arm,
                                config)
     return _step_jit(arm, dmp, gains, state, jnp.asarray(q, dtype), qd, goal, goal_velocity,
@@ -330,8 +335,8 @@ class Controller:
     Args:
         arm, dmp, gains: the model, the end-effector DMP, the Gains (compile-time constants).
         capacity: obstacle slots. config: ControlConfig. n_arms, bases: as `Monitor`.
-        box_capacity: box slots (`add_box`; 0: the block is added, with one recompile, by
-            the first box).
+        box_capacity, superquadric_capacity: box and superquadric slots (`add_box`,
+            `add_superquadric`; 0: the block is added, with one recompile, by the first one).
         monitor_config: what `Command.distances` holds (a MonitorConfig), None for nothing
             (a cheaper step).
         spheres: every obstacle is a sphere (`add_capsule` then refuses a != b): the link
@@ -349,7 +354,8 @@ class Controller:
                  config: ControlConfig = ControlConfig(), n_arms: int = 1, bases=None,
                  monitor_config: MonitorConfig | None = MonitorConfig(), spheres: bool = False,
                  dt: float | None = None, dtype=np.float32,
-                 orientation_dmp: DMP | None = None, box_capacity: int = 0):
+                 orientation_dmp: DMP | None = None, box_capacity: int = 0,
+                 superquadric_capacity: int = 0):
         self._joint = _check_space(arm, dmp, config)
         if not isinstance(gains, Gains):
             raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
@@ -360,7 +366,7 @@ class Controller:
                                       else np.asarray(u), t)
         self.dmp, self.gains = cast(dmp), cast(gains)
         self.monitor = Monitor(arm, capacity, n_arms, bases, monitor_config or MonitorConfig(),
-                               self.dtype, box_capacity)
+                               self.dtype, box_capacity, superquadric_capacity)
         self.n_arms, self._squeeze = n_arms, n_arms == 1
         self._q_shape = (arm.dof,) if self._squeeze else (n_arms, arm.dof)
         self._dim = arm.dof if self._joint else 3  # the DMP's (and the goal's) dimension
@@ -385,6 +391,7 @@ class Controller:
         self._state = self._goal = self._goal_velocity = None
         self._obs_key = self._obs = None
         self._ov = np.zeros((self.monitor.capacity, 3), self.dtype)  # obstacle velocities
+        self._solid_ov = {}  # kind -> (K, 3) the solids' centre velocities
         self._ov_dev = None
 
     # ------------------------------------------------------------ obstacles (the Monitor's)
@@ -445,17 +452,57 @@ class Controller:
         self.monitor.remove(handle)
         self._set_velocity(handle, np.zeros(3, self.dtype))
 
-    def add_box(self, center, half_extents, rotation=None) -> int:
-        """Adds a static oriented box (`Monitor.add_box`); returns its box handle."""
-        return self.monitor.add_box(center, half_extents, rotation)
+    def add_box(self, center, half_extents, rotation=None, velocity=None) -> int:
+        """Adds an oriented box (`Monitor.add_box`), optionally moving at `velocity` (3,),
+        m/s (its centre's; the safety layer's dampers count it); returns its box handle."""
+        v = self._velocity_arg(velocity)
+        handle = self.monitor.add_box(center, half_extents, rotation)
+        self._set_solid_velocity(solids.BOX, handle, v)
+        return handle
 
-    def move_box(self, handle: int, center, rotation=None):
-        """Moves box `handle` (`Monitor.move_box`)."""
+    def move_box(self, handle: int, center, rotation=None, velocity=None):
+        """Moves box `handle` (`Monitor.move_box`); `velocity` (3,): its centre's velocity
+        from now on (None: unchanged)."""
+        v = None if velocity is None else self._velocity_arg(velocity)
         self.monitor.move_box(handle, center, rotation)
+        if v is not None:
+            self._set_solid_velocity(solids.BOX, handle, v)
 
     def remove_box(self, handle: int):
         """Removes box `handle`."""
         self.monitor.remove_box(handle)
+        self._set_solid_velocity(solids.BOX, handle, np.zeros(3, self.dtype))
+
+    def add_superquadric(self, center, semi_axes, exponents=(1.0, 1.0), rotation=None,
+                         velocity=None) -> int:
+        """Adds a superquadric (an ellipsoid by default, `Monitor.add_superquadric`),
+        optionally moving at `velocity` (3,), m/s; returns its superquadric handle."""
+        v = self._velocity_arg(velocity)
+        handle = self.monitor.add_superquadric(center, semi_axes, exponents, rotation)
+        self._set_solid_velocity(solids.SUPERQUADRIC, handle, v)
+        return handle
+
+    def move_superquadric(self, handle: int, center, rotation=None, velocity=None):
+        """Moves superquadric `handle` (`Monitor.move_superquadric`); `velocity` as
+        `move_box`'s."""
+        v = None if velocity is None else self._velocity_arg(velocity)
+        self.monitor.move_superquadric(handle, center, rotation)
+        if v is not None:
+            self._set_solid_velocity(solids.SUPERQUADRIC, handle, v)
+
+    def remove_superquadric(self, handle: int):
+        """Removes superquadric `handle`."""
+        self.monitor.remove_superquadric(handle)
+        self._set_solid_velocity(solids.SUPERQUADRIC, handle, np.zeros(3, self.dtype))
+
+    def _set_solid_velocity(self, kind, handle, v):
+        cap = self.monitor._solids[kind][-1].shape[0]
+        old = self._solid_ov.get(kind, np.zeros((0, 3), self.dtype))
+        if old.shape[0] < cap:
+            old = np.concatenate([old, np.zeros((cap - old.shape[0], 3), self.dtype)])
+        old[handle] = v
+        self._solid_ov[kind] = old
+        self._ov_dev = None
 
     def _velocity_arg(self, velocity):
         if velocity is None:
@@ -487,7 +534,18 @@ class Controller:
             self._obs = (dataclasses.replace(obs, spheres=self.spheres), base)
         self._grow_velocities()
         if self._ov_dev is None:
-            self._ov_dev = jax.device_put(self._ov)
+            ov = self._ov
+            moving = [k for k, v in self._solid_ov.items() if np.any(v)]
+            if moving:  # every obstacle index: the capsules', then each solid block's
+                obs = self._obs[0]
+                parts = [ov]
+                for kind in solids.KINDS:
+                    cap = solids.capacity(obs, kind)
+                    v = self._solid_ov.get(kind, np.zeros((0, 3), self.dtype))[:cap]
+                    parts.append(np.concatenate([v, np.zeros((cap - v.shape[0], 3),
+                                                             self.dtype)]))
+                ov = np.concatenate(parts)
+            self._ov_dev = jax.device_put(ov)
         return (*self._obs, self._ov_dev)
 
     # ------------------------------------------------------------ state

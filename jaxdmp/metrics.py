@@ -30,6 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxdmp import solids
 from jaxdmp.geometry import Capsule
 from jaxdmp.monitor import MonitorConfig, monitor
 from jaxdmp.rollout import Trajectory
@@ -162,9 +163,12 @@ def link_clearance(arm, tr: Trajectory, scenario, dt: float) -> LinkClearance:
         obs, capsules=Capsule(c.a + shift, c.b + shift,
                               jnp.broadcast_to(c.radius, shift.shape[:-1])),
         mask=jnp.broadcast_to(obs.mask, shift.shape[:-1]))
-    if obs.boxes is not None:  # static boxes, the same at every step
-        moved = dataclasses.replace(moved, boxes=jax.tree.map(
-            lambda v: jnp.expand_dims(v, 0), obs.boxes), box_mask=obs.box_mask[None])
+    for kind in solids.KINDS:  # static solids, the same at every step
+        if getattr(obs, kind.plural) is not None:
+            moved = dataclasses.replace(moved, **{
+                kind.plural: jax.tree.map(lambda v: jnp.expand_dims(v, 0),
+                                          getattr(obs, kind.plural)),
+                kind.mask_field: getattr(obs, kind.mask_field)[None]})
     base = scenario.base
     res = monitor(arm, tr.q, moved, None if base is None else base[None],
                   MonitorConfig(self_collision=False, arm_arm=False, all_pairs=True))

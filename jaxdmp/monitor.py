@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdmp import _checks
+from jaxdmp import _checks, solids
 from jaxdmp.arm import ArmKinematics
-from jaxdmp.boxes import Box, capsule_box_separation, check_box, nearest_boxes
+from jaxdmp.boxes import Box
 from jaxdmp.geometry import (
     NO_CONTACT,
     Capsule,
@@ -37,6 +37,7 @@ from jaxdmp.geometry import (
     _unpacked,
     as_capsule,
 )
+from jaxdmp.superquadrics import Superquadric
 
 __all__ = [
     "Monitor",
@@ -52,8 +53,8 @@ __all__ = [
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Obstacles:
-    """A padded set of obstacles: capsules (spheres are zero-length capsules) and, in a block
-    of their own, oriented boxes.
+    """A padded set of obstacles: capsules (spheres are zero-length capsules) and, each in a
+    block of their own, oriented boxes and superquadrics (`jaxdmp.solids`).
 
     Attributes:
         capsules: Capsule (..., O), metres; entries with mask False are ignored (any finite
@@ -64,13 +65,19 @@ class Obstacles:
             its input is concrete and every a equals its b; moving spheres stay spheres.
             Entry points refuse True for capsules that are not spheres.
         boxes: None, or Box (..., B) (`jaxdmp.boxes`): oriented boxes (a table, a shelf, a
-            wall), exact capsule-box distances; static in a rollout (a scenario's
-            `obstacle_velocity` moves the capsules).
+            wall), exact capsule-box distances.
         box_mask: (..., B) bool, True for a present box (with `boxes`).
+        superquadrics: None, or Superquadric (..., S) (`jaxdmp.superquadrics`): ellipsoids,
+            rounded boxes; capsule distances by the fixed-iteration solver there.
+        superquadric_mask: (..., S) bool, True for a present superquadric.
+    A scenario's linear `obstacle_velocity` moves the capsules; boxes and superquadrics move
+    in a rollout along `obstacle_traj` (the safety layer counts their centres' velocity),
+    and the Monitor and the Controller move them between steps.
 
     Obstacle indices (`Nearest.index`, `Trajectory.nearest_obstacle`) run over the capsules
-    first, then the boxes: box k is index O + k, O the capsule slots the kernels see (an
-    empty capsule block, capacity 0, is one masked stand-in slot there: box k is then 1 + k).
+    first, then the boxes, then the superquadrics: box k is index O + k, superquadric k is
+    O + B + k, O the capsule slots the kernels see (an empty capsule block, capacity 0, is
+    one masked stand-in slot there: box k is then 1 + k).
     """
 
     capsules: Capsule
@@ -78,93 +85,106 @@ class Obstacles:
     spheres: bool = dataclasses.field(default=False, metadata=dict(static=True))
     boxes: Box | None = None
     box_mask: jax.Array | None = None
+    superquadrics: Superquadric | None = None
+    superquadric_mask: jax.Array | None = None
 
     @property
     def capacity(self) -> int:
-        """Capsule slots O (the boxes have their own, `box_capacity`)."""
+        """Capsule slots O (boxes and superquadrics have their own capacities)."""
         return int(np.shape(self.mask)[-1])
 
     @property
     def box_capacity(self) -> int:
-        return 0 if self.box_mask is None else int(np.shape(self.box_mask)[-1])
+        return solids.capacity(self, solids.BOX)
 
-
-def has_boxes(obs: Obstacles) -> bool:
-    """Static: the set has a box block with at least one slot."""
-    return obs.boxes is not None and obs.box_capacity > 0
+    @property
+    def superquadric_capacity(self) -> int:
+        return solids.capacity(self, solids.SUPERQUADRIC)
 
 
 def obstacles(capsules: Capsule | None = None, mask=None, capacity: int | None = None, *,
-              boxes: Box | None = None, box_mask=None,
-              box_capacity: int | None = None) -> Obstacles:
-    """Validated obstacle set from capsules (..., O) and / or boxes (..., B), each block
-    optionally padded to its capacity.
+              boxes: Box | None = None, box_mask=None, box_capacity: int | None = None,
+              superquadrics: Superquadric | None = None, superquadric_mask=None,
+              superquadric_capacity: int | None = None) -> Obstacles:
+    """Validated obstacle set from capsules (..., O), boxes (..., B) and / or superquadrics
+    (..., S), each block optionally padded to its capacity.
 
-    Padding adds masked-out zero-size spheres (boxes) at the origin; a fixed capacity keeps
-    one compiled monitor for any number of obstacles up to it. An empty set (O = 0, capacity 0
-    or None, no boxes) is valid: every entry point then reports no contact (distance
-    `NO_CONTACT`).
+    Padding adds masked-out zero-size spheres (boxes; unit spheres for superquadrics) at the
+    origin; a fixed capacity keeps one compiled monitor for any number of obstacles up to it.
+    An empty set (O = 0, capacity 0 or None, no solids) is valid: every entry point then
+    reports no contact (distance `NO_CONTACT`).
 
     Args:
-        capsules: Capsule (..., O), metres; None with `boxes`: no capsules (O = 0).
+        capsules: Capsule (..., O), metres; None with solids: no capsules (O = 0).
         mask: optional bool (..., O), True for a present obstacle (default: all present).
         capacity: optional int >= O: the capsule axis is padded to it.
         boxes: optional Box (..., B) (`jaxdmp.boxes.box`); leading dimensions broadcast with
             the capsules'.
         box_mask: optional bool (..., B) (default: all present).
         box_capacity: optional int >= B: the box axis is padded to it.
+        superquadrics: optional Superquadric (..., S) (`jaxdmp.superquadrics.superquadric`,
+            `ellipsoid`); superquadric_mask, superquadric_capacity: as for the boxes.
     """
-    if boxes is None and (box_mask is not None or box_capacity is not None):
-        raise ValueError("box_mask, box_capacity: given without boxes")
-    bx = None
-    if boxes is not None:
-        bx = check_box(boxes, "boxes")
-        if np.ndim(bx.center) < 2:
-            raise ValueError("boxes: need a box axis, shape (..., B), got a single box (add "
-                             "one with jax.tree.map(lambda v: v[None], box))")
+    given = dict(boxes=(boxes, box_mask, box_capacity),
+                 superquadrics=(superquadrics, superquadric_mask, superquadric_capacity))
+    checked = {}
+    for kind in solids.KINDS:
+        prims, m, cap = given[kind.plural]
+        if prims is None:
+            if m is not None or cap is not None:
+                raise ValueError(f"{kind.mask_field}, {kind.capacity_name}: given without "
+                                 f"{kind.plural}")
+            continue
+        prims = kind.check(prims, kind.plural)
+        if np.ndim(prims.center) < 2:
+            raise ValueError(f"{kind.plural}: need a {kind.name} axis, shape (..., K), got a "
+                             f"single {kind.name} (add one with "
+                             f"jax.tree.map(lambda v: v[None], {kind.name}))")
+        checked[kind.plural] = prims
     if capsules is None:
-        if bx is None:
-            raise TypeError("obstacles: give capsules, boxes, or both")
-        dtype = _checks.float_dtype(_checks.as_array("boxes.center", bx.center))
-        lead = tuple(np.shape(bx.center)[:-2])
+        if not checked:
+            raise TypeError("obstacles: give capsules, boxes, superquadrics, or some of them")
+        first = next(iter(checked.values()))
+        dtype = _checks.float_dtype(_checks.as_array("center", first.center))
+        lead = tuple(np.shape(first.center)[:-2])
         capsules = Capsule(np.zeros((*lead, 0, 3), dtype), np.zeros((*lead, 0, 3), dtype),
                            np.zeros((*lead, 0), dtype))
-    caps_obs = _capsule_block(capsules, mask, capacity)
-    if bx is None:
-        return caps_obs
-    return dataclasses.replace(caps_obs, **_box_block(bx, box_mask, box_capacity,
-                                                      caps_obs.mask.shape[:-1]))
+    obs = _capsule_block(capsules, mask, capacity)
+    for kind in solids.KINDS:
+        if kind.plural in checked:
+            _, m, cap = given[kind.plural]
+            obs = dataclasses.replace(obs, **_solid_block(kind, checked[kind.plural], m, cap,
+                                                          obs.mask.shape[:-1]))
+    return obs
 
 
-def _box_block(bx: Box, box_mask, box_capacity, lead) -> dict:
-    """The padded, masked box block of `obstacles` (fields boxes, box_mask)."""
-    shape = tuple(np.shape(bx.center)[:-1])
+def _solid_block(kind, prims, mask, capacity, lead) -> dict:
+    """The padded, masked block of one solid kind for `obstacles` (its two fields)."""
+    shape = tuple(np.shape(prims.center)[:-1])
     if _checks._broadcast(tuple(shape[:-1]), tuple(lead)) is None:
-        raise ValueError(f"boxes: batch shape {shape[:-1]} does not broadcast with the "
+        raise ValueError(f"{kind.plural}: batch shape {shape[:-1]} does not broadcast with the "
                          f"capsules' {tuple(lead)}")
-    if box_mask is None:
-        box_mask = np.ones(shape, bool)
-    box_mask = _check_mask(box_mask, shape, "box_mask")
-    if _checks._broadcast(tuple(np.shape(box_mask)), shape) != shape:
-        raise ValueError(f"box_mask: shape {tuple(np.shape(box_mask))} does not broadcast to "
-                         f"the boxes' {shape}")
-    dtype = _checks.float_dtype(_checks.as_array("boxes.center", bx.center))
-    c = jnp.asarray(bx.center, dtype)
-    rot = jnp.asarray(bx.rotation, dtype)
-    h = jnp.asarray(bx.half_extents, dtype)
-    m = jnp.broadcast_to(jnp.asarray(box_mask), shape)
-    if box_capacity is not None:
-        box_capacity = _checks.as_int("box_capacity", box_capacity, minimum=0)
-        extra = box_capacity - shape[-1]
+    mname = kind.mask_field
+    if mask is None:
+        mask = np.ones(shape, bool)
+    mask = _check_mask(mask, shape, mname)
+    if _checks._broadcast(tuple(np.shape(mask)), shape) != shape:
+        raise ValueError(f"{mname}: shape {tuple(np.shape(mask))} does not broadcast to "
+                         f"the {kind.plural}' {shape}")
+    dtype = _checks.float_dtype(_checks.as_array("center", prims.center))
+    fields = [jnp.asarray(v, dtype) for v in kind.fields(prims)]
+    m = jnp.broadcast_to(jnp.asarray(mask), shape)
+    if capacity is not None:
+        capacity = _checks.as_int(kind.capacity_name, capacity, minimum=0)
+        extra = capacity - shape[-1]
         if extra < 0:
-            raise ValueError(f"box_capacity: {box_capacity} is below the {shape[-1]} boxes "
-                             "given")
-        pad = [(0, 0)] * (len(shape) - 1) + [(0, extra)]
-        eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (*shape[:-1], extra, 3, 3))
-        c, h = jnp.pad(c, [*pad, (0, 0)]), jnp.pad(h, [*pad, (0, 0)])
-        rot = jnp.concatenate([rot, eye], axis=-3)
-        m = jnp.pad(m, pad)
-    return dict(boxes=Box(c, rot, h), box_mask=m)
+            raise ValueError(f"{kind.capacity_name}: {capacity} is below the {shape[-1]} "
+                             f"{kind.plural} given")
+        fields = [jnp.concatenate([v, jnp.broadcast_to(jnp.asarray(pad, dtype),
+                                                       (*shape[:-1], extra, *t))], axis=-1 - len(t))
+                  for v, pad, (_, t) in zip(fields, kind.pad, kind.tails)]
+        m = jnp.pad(m, [(0, 0)] * (len(shape) - 1) + [(0, extra)])
+    return {kind.plural: kind.cls(*fields), mname: m}
 
 
 def _capsule_block(capsules, mask, capacity) -> Obstacles:
@@ -224,17 +244,21 @@ def _check_obstacles(obs, name: str = "obstacles") -> None:
     if obs.spheres and _checks.is_concrete(c.a) and _checks.is_concrete(c.b) \
             and not _all_spheres(c):
         raise ValueError(f"{name}: spheres=True but some capsules have a != b")
-    if (obs.boxes is None) != (obs.box_mask is None):
-        raise ValueError(f"{name}: boxes and box_mask go together (see jaxdmp.obstacles)")
-    if obs.boxes is not None:
-        check_box(obs.boxes, f"{name}.boxes")
-        bshape = tuple(np.shape(obs.boxes.center)[:-1])
-        if not bshape:
-            raise ValueError(f"{name}.boxes: need a box axis, shape (..., B)")
-        _check_mask(obs.box_mask, bshape, f"{name}.box_mask")
-        if _checks._broadcast(bshape[:-1], tuple(shape[:-1])) is None:
-            raise ValueError(f"{name}.boxes: batch shape {bshape[:-1]} does not broadcast "
-                             f"with the capsules' {tuple(shape[:-1])}")
+    for kind in solids.KINDS:
+        prims, m = getattr(obs, kind.plural), getattr(obs, kind.mask_field)
+        if (prims is None) != (m is None):
+            raise ValueError(f"{name}: {kind.plural} and {kind.mask_field} go together (see "
+                             "jaxdmp.obstacles)")
+        if prims is None:
+            continue
+        kind.check(prims, f"{name}.{kind.plural}")
+        kshape = tuple(np.shape(prims.center)[:-1])
+        if not kshape:
+            raise ValueError(f"{name}.{kind.plural}: need a {kind.name} axis, shape (..., K)")
+        _check_mask(m, kshape, f"{name}.{kind.mask_field}")
+        if _checks._broadcast(kshape[:-1], tuple(shape[:-1])) is None:
+            raise ValueError(f"{name}.{kind.plural}: batch shape {kshape[:-1]} does not "
+                             f"broadcast with the capsules' {tuple(shape[:-1])}")
 
 
 def _nonempty(obs: Obstacles) -> Obstacles:
@@ -276,12 +300,13 @@ class MonitorResult(NamedTuple):
     Attributes:
         kinematics: ArmKinematics with leading (..., A).
         obstacle: Nearest (..., A, Lm): per monitored link its nearest obstacle (index into
-            the capsule axis, O + k for box k), separation (point_x on the link, point_y on
-            the obstacle).
+            the capsule axis, O + k for box k, O + B + k for superquadric k), separation
+            (point_x on the link, point_y on the obstacle).
         self_collision: Separation (..., A, P) for the arm's self pairs (None if off).
         arm_arm: Nearest (..., A, Lm): per monitored link the nearest link of another arm;
             index = other_arm * L + link (None if off or A == 1).
-        all_obstacles: Separation (..., A, Lm, O + B) (the capsules, then the boxes),
+        all_obstacles: Separation (..., A, Lm, O + B + S) (the capsules, the boxes, the
+            superquadrics),
             NO_CONTACT where masked (None if off).
         clearance: (..., A) the smallest signed distance over all of the above, metres.
     """
@@ -326,18 +351,18 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
     head = lambda v: v[..., :cut]  # noqa: E731
     near = Nearest(index, _stacked(jax.tree.map(head, (
         jnp.where(valid, head(d), jnp.asarray(NO_CONTACT, d.dtype)), px, py, n))), valid)
-    if has_boxes(obs):  # each link's nearest box, where it is nearer than every capsule
-        bx, bmask = boxes_for_arms(obs, dtype)
-        bi, bv, (bd, bpx, bpy, bn) = nearest_boxes(mon, bx, bmask[..., None, :])
-        take = bd < near.separation.distance
+    for kind in solids.present(obs):  # each link's nearest solid, where nearer than the rest
+        prims, kmask = solids.block(obs, kind, dtype, arm_axis=True)
+        ki, kv, (kd, kpx, kpy, kn) = solids.nearest(kind, mon, prims, kmask[..., None, :])
+        take = kd < near.separation.distance
         stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
         sep = near.separation
         near = Nearest(
-            jnp.where(take, bi + obs.mask.shape[-1], near.index).astype(near.index.dtype),
-            Separation(jnp.where(take, bd, sep.distance),
+            jnp.where(take, ki + solids.offset(obs, kind), near.index).astype(near.index.dtype),
+            Separation(jnp.where(take, kd, sep.distance),
                        *(jnp.where(take[..., None], stack(u), w) for u, w in (
-                           (bpx, sep.point_x), (bpy, sep.point_y), (bn, sep.normal)))),
-            near.valid | bv)
+                           (kpx, sep.point_x), (kpy, sep.point_y), (kn, sep.normal)))),
+            near.valid | kv)
     clear = jnp.min(near.separation.distance, axis=-1)
 
     selfsep = None
@@ -369,32 +394,18 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
         allsep = _separation(xe, ye)
         far = jnp.asarray(NO_CONTACT, dtype)
         allsep = allsep._replace(distance=jnp.where(omask, allsep.distance, far))
-        if has_boxes(obs):
-            bx, bmask = boxes_for_arms(obs, dtype)
-            c, rot, h = (jnp.expand_dims(v, -2 - k) for v, k in (
-                (bx.center, 1), (bx.rotation, 2), (bx.half_extents, 1)))  # (..., 1, 1, B)
-            m = jax.tree.map(lambda v: jnp.expand_dims(v, -1 if v.ndim == mon.radius.ndim
-                                                        else -2), mon)  # (..., A, Lm, 1)
-            bsep = capsule_box_separation(m, Box(c, rot, h))  # (..., A, Lm, B)
-            bsep = bsep._replace(distance=jnp.where(jnp.expand_dims(bmask, -2),
-                                                    bsep.distance, far))
+        for kind in solids.present(obs):  # each kind's columns after the capsules'
+            prims, kmask = solids.block(obs, kind, dtype, arm_axis=True)  # (..., 1, K)
+            ksep = solids.pair_separations(kind, mon, prims)  # (..., A, Lm, K)
+            ksep = ksep._replace(distance=jnp.where(jnp.expand_dims(kmask, -2),
+                                                    ksep.distance, far))
             lead = jnp.broadcast_shapes(allsep.distance.shape[:-1],
-                                        bsep.distance.shape[:-1])
+                                        ksep.distance.shape[:-1])
             allsep = Separation(*(jnp.concatenate(
                 [jnp.broadcast_to(u, (*lead, *u.shape[len(lead):])),
                  jnp.broadcast_to(w, (*lead, *w.shape[len(lead):]))],
-                axis=-1 if u.ndim == len(lead) + 1 else -2) for u, w in zip(allsep, bsep)))
+                axis=-1 if u.ndim == len(lead) + 1 else -2) for u, w in zip(allsep, ksep)))
     return MonitorResult(kin, near, selfsep, armarm, allsep, clear)
-
-
-def boxes_for_arms(obs: Obstacles, dtype):
-    """The box block shared by the A arms of a scene: Box (..., 1, B) of `dtype`, mask
-    (..., 1, B)."""
-    bx = obs.boxes
-    return (Box(jnp.asarray(bx.center, dtype)[..., None, :, :],
-                jnp.asarray(bx.rotation, dtype)[..., None, :, :, :],
-                jnp.asarray(bx.half_extents, dtype)[..., None, :, :]),
-            jnp.asarray(obs.box_mask)[..., None, :])
 
 
 _monitor_jit = jax.jit(_monitor, static_argnames=("config",))
@@ -557,10 +568,13 @@ class Monitor:
 
     def __init__(self, arm, capacity: int = 64, n_arms: int = 1, bases=None,
                  config: MonitorConfig = MonitorConfig(), dtype=np.float32,
-                 box_capacity: int = 0):
+                 box_capacity: int = 0, superquadric_capacity: int = 0):
         _check_arm(arm)
         capacity = _checks.as_int("capacity", capacity, minimum=0)  # 0: grows on first add
-        box_capacity = _checks.as_int("box_capacity", box_capacity, minimum=0)
+        solid_capacity = {
+            solids.BOX: _checks.as_int("box_capacity", box_capacity, minimum=0),
+            solids.SUPERQUADRIC: _checks.as_int("superquadric_capacity",
+                                                superquadric_capacity, minimum=0)}
         n_arms = _checks.as_int("n_arms", n_arms, minimum=1)
         _check_config(config, arm)
         try:
@@ -583,7 +597,9 @@ class Monitor:
                 raise ValueError(f"bases: expected shape ({n_arms}, 4, 4), got {bases.shape}")
             self._base = np.broadcast_to(bases, (n_arms, 4, 4)).copy()
         self._alloc(capacity)
-        self._alloc_boxes(box_capacity)
+        self._solids = {}  # kind -> [field arrays (K, ...)..., mask (K,)] on the host
+        for kind, cap in solid_capacity.items():
+            self._alloc_solids(kind, cap)
         self._device = None  # (Obstacles, base) on the device, None after a change
         self._result = None
         # The front's kernels close over the arm: its arrays become compile-time constants
@@ -663,9 +679,11 @@ class Monitor:
         if np.ndim(obstacles.mask) != 1:
             raise ValueError(f"obstacles: expected one set (O,), got mask shape "
                              f"{np.shape(obstacles.mask)}")
-        if obstacles.box_mask is not None and np.any(_checks.host_values(obstacles.box_mask)):
-            raise ValueError("obstacles: add_obstacles adds the capsules of a set; add its "
-                             "boxes with add_box")
+        for kind in solids.KINDS:
+            m = getattr(obstacles, kind.mask_field)
+            if m is not None and np.any(_checks.host_values(m)):
+                raise ValueError(f"obstacles: add_obstacles adds the capsules of a set; add "
+                                 f"its {kind.plural} with add_{kind.name}")
         keep = _checks.host_values(obstacles.mask)
         if keep is None:
             raise TypeError("obstacles: the Monitor stores values on the host; got traced "
@@ -706,17 +724,63 @@ class Monitor:
             raise KeyError(f"handle: no obstacle with handle {handle}")
         return handle
 
-    # ------------------------------------------------------------ boxes
-    def _alloc_boxes(self, capacity):
+    # ------------------------------------------------------------ boxes, superquadrics
+    def _alloc_solids(self, kind, capacity):
         self._device = None
-        self._bc = np.zeros((capacity, 3), self.dtype)
-        self._brot = np.broadcast_to(np.eye(3, dtype=self.dtype), (capacity, 3, 3)).copy()
-        self._bh = np.zeros((capacity, 3), self.dtype)
-        self._bmask = np.zeros((capacity,), bool)
+        self._solids[kind] = [np.broadcast_to(np.asarray(pad, self.dtype), (capacity, *t)).copy()
+                              for pad, (_, t) in zip(kind.pad, kind.tails)] + [
+            np.zeros((capacity,), bool)]
 
     @property
     def box_capacity(self) -> int:
-        return self._bmask.shape[0]
+        return self._solids[solids.BOX][-1].shape[0]
+
+    @property
+    def superquadric_capacity(self) -> int:
+        return self._solids[solids.SUPERQUADRIC][-1].shape[0]
+
+    def _add_solid(self, kind, values) -> int:
+        """Stores one solid's checked field values in a free slot of its block (growing the
+        block by doubling, one recompile, only when it is full); returns the slot."""
+        mask = self._solids[kind][-1]
+        free = np.flatnonzero(~mask)
+        if free.size == 0:
+            old = self._solids[kind]
+            self._alloc_solids(kind, max(1, 2 * mask.shape[0]))
+            for new, v in zip(self._solids[kind], old):
+                new[:v.shape[0]] = v
+            free = np.flatnonzero(~self._solids[kind][-1])
+        k = int(free[0])
+        for arr, v in zip(self._solids[kind], (*values, True)):
+            arr[k] = v
+        self._device = None
+        return k
+
+    def _check_solid_handle(self, kind, handle) -> int:
+        handle = _checks.as_int("handle", handle)
+        mask = self._solids[kind][-1]
+        if not (0 <= handle < mask.shape[0] and mask[handle]):
+            raise KeyError(f"handle: no {kind.name} with handle {handle}")
+        return handle
+
+    def _move_solid(self, kind, handle, center, rotation):
+        k = self._check_solid_handle(kind, handle)
+        self._solids[kind][0][k] = self._host("center", center, (3,))
+        if rotation is not None:
+            self._solids[kind][1][k] = self._rotation(rotation)
+        self._device = None
+
+    def _remove_solid(self, kind, handle):
+        k = self._check_solid_handle(kind, handle)
+        self._solids[kind][-1][k] = False
+        self._device = None
+
+    def _rotation(self, rotation):
+        if rotation is None:
+            return np.eye(3, dtype=self.dtype)
+        rot = self._host("rotation", rotation, (3, 3))
+        _checks.rotation_matrix("rotation", rot, self.dtype)
+        return rot
 
     def add_box(self, center, half_extents, rotation=None) -> int:
         """Adds an oriented box obstacle (center (3,), half_extents (3,) >= 0, metres;
@@ -727,53 +791,47 @@ class Monitor:
         h = self._host("half_extents", half_extents, (3,))
         if np.any(h < 0):
             raise ValueError("half_extents: expected values >= 0")
-        rot = self._rotation(rotation)
-        free = np.flatnonzero(~self._bmask)
-        if free.size == 0:
-            old = (self._bc, self._brot, self._bh, self._bmask)
-            self._alloc_boxes(max(1, 2 * self.box_capacity))
-            n = old[0].shape[0]
-            self._bc[:n], self._brot[:n], self._bh[:n], self._bmask[:n] = old
-            free = np.flatnonzero(~self._bmask)
-        k = int(free[0])
-        self._bc[k], self._brot[k], self._bh[k], self._bmask[k] = c, rot, h, True
-        self._device = None
-        return k
-
-    def _rotation(self, rotation):
-        if rotation is None:
-            return np.eye(3, dtype=self.dtype)
-        rot = self._host("rotation", rotation, (3, 3))
-        _checks.rotation_matrix("rotation", rot, self.dtype)
-        return rot
+        return self._add_solid(solids.BOX, (c, self._rotation(rotation), h))
 
     def move_box(self, handle: int, center, rotation=None):
         """Moves box `handle` to `center` (3,) and, if given, `rotation` (3, 3)."""
-        k = self._check_box_handle(handle)
-        self._bc[k] = self._host("center", center, (3,))
-        if rotation is not None:
-            self._brot[k] = self._rotation(rotation)
-        self._device = None
+        self._move_solid(solids.BOX, handle, center, rotation)
 
     def remove_box(self, handle: int):
         """Removes box `handle`; its slot is reused by a later `add_box`."""
-        k = self._check_box_handle(handle)
-        self._bmask[k] = False
-        self._device = None
+        self._remove_solid(solids.BOX, handle)
 
-    def _check_box_handle(self, handle) -> int:
-        handle = _checks.as_int("handle", handle)
-        if not (0 <= handle < self.box_capacity and self._bmask[handle]):
-            raise KeyError(f"handle: no box with handle {handle}")
-        return handle
+    def add_superquadric(self, center, semi_axes, exponents=(1.0, 1.0), rotation=None) -> int:
+        """Adds a superquadric obstacle (`jaxdmp.superquadrics`: center (3,), semi_axes (3,)
+        > 0, metres; exponents (2,) Barr's (e1, e2) in (0, 2), default (1, 1), the ellipsoid;
+        rotation (3, 3) world-from-body, default the world axes); returns its handle in the
+        superquadric block (grown like the boxes')."""
+        c = self._host("center", center, (3,))
+        semi = self._host("semi_axes", semi_axes, (3,))
+        if not np.all(semi > 0):
+            raise ValueError("semi_axes: expected values > 0")
+        e = self._host("exponents", exponents, (2,))
+        if not np.all((e > 0) & (e < 2)):
+            raise ValueError("exponents: expected values in (0, 2) (convex, smooth "
+                             "superquadrics)")
+        return self._add_solid(solids.SUPERQUADRIC, (c, self._rotation(rotation), semi, e))
+
+    def move_superquadric(self, handle: int, center, rotation=None):
+        """Moves superquadric `handle` to `center` (3,) and, if given, `rotation` (3, 3)."""
+        self._move_solid(solids.SUPERQUADRIC, handle, center, rotation)
+
+    def remove_superquadric(self, handle: int):
+        """Removes superquadric `handle`; its slot is reused by a later `add_superquadric`."""
+        self._remove_solid(solids.SUPERQUADRIC, handle)
 
     @property
     def obstacles(self) -> Obstacles:
         obs = Obstacles(Capsule(self._a, self._b, self._r), self._mask)
-        if self.box_capacity == 0:
-            return obs
-        return dataclasses.replace(obs, boxes=Box(self._bc, self._brot, self._bh),
-                                   box_mask=self._bmask)
+        for kind, arrays in self._solids.items():
+            if arrays[-1].shape[0]:
+                obs = dataclasses.replace(obs, **{kind.plural: kind.cls(*arrays[:-1]),
+                                                  kind.mask_field: arrays[-1]})
+        return obs
 
     # ------------------------------------------------------------ arms
     def update_pose(self, q, arm: int = 0):

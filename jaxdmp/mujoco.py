@@ -83,9 +83,11 @@ def _obstacle_arrays(obstacles):
     if obstacles is None:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
     if isinstance(obstacles, Obstacles):
-        if obstacles.box_mask is not None and np.any(np.asarray(obstacles.box_mask)):
-            raise ValueError("obstacles: boxes are not MuJoCo geoms of the scene yet (spheres "
-                             "and capsules are); pass the capsules alone")
+        for field, plural in (("box_mask", "boxes"), ("superquadric_mask", "superquadrics")):
+            m = getattr(obstacles, field)
+            if m is not None and np.any(np.asarray(m)):
+                raise ValueError(f"obstacles: {plural} are not MuJoCo geoms of the scene yet "
+                                 "(spheres and capsules are); pass the capsules alone")
         caps, mask = obstacles.capsules, np.asarray(obstacles.mask)
     elif isinstance(obstacles, Capsule):
         caps, mask = obstacles, None

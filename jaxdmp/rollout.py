@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdmp import _checks
+from jaxdmp import _checks, solids
 from jaxdmp.arm import Arm
 from jaxdmp.control import (
     ArmState,
@@ -181,8 +181,12 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
     ov_traj = None
     if obstacle_traj is not None and arm is not None:
         # The obstacles' velocities for the safety layer: forward differences of the capsule
-        # midpoints (a translation; the last step repeats the one before it).
-        mid = 0.5 * (obstacle_traj.capsules.a + obstacle_traj.capsules.b)
+        # midpoints and the solids' centres (a translation; the last step repeats the one
+        # before it), in obstacle index order.
+        mid = [0.5 * (obstacle_traj.capsules.a + obstacle_traj.capsules.b)]
+        mid += [getattr(obstacle_traj, k.plural).center for k in solids.present(obstacle_traj)]
+        lead = jnp.broadcast_shapes(*(m.shape[:-2] for m in mid))
+        mid = jnp.concatenate([jnp.broadcast_to(m, (*lead, *m.shape[-2:])) for m in mid], -2)
         step_v = jnp.diff(mid, axis=0) / dt
         ov_traj = jnp.concatenate([step_v, step_v[-1:]], axis=0) if steps > 1 \
             else jnp.zeros_like(mid)
@@ -276,8 +280,8 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
         elif vel is None:
             world = world0
         else:
-            a, d, inv_dd, r, mask, boxes = world0
-            world = (tuple(a[i] + t * vel[i] for i in range(3)), d, inv_dd, r, mask, boxes)
+            a, d, inv_dd, r, mask, blocks = world0
+            world = (tuple(a[i] + t * vel[i] for i in range(3)), d, inv_dd, r, mask, blocks)
         x, v, s, (field, clear, near) = _point_step_components(dmp, g, state, goal, x0, world,
                                                               dt, config)
         return ((x, v, s), goal), (x, v, field, clear, goal, near)
@@ -440,7 +444,9 @@ def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, a
         goal_traj: optional (steps, ..., [A,] 3) goal per step ((steps, ..., A, dof) in
             joint space), overriding the scenario's linear goal motion.
         obstacle_traj: optional Obstacles with a leading steps axis, overriding the linear
-            obstacle motion.
+            obstacle motion: capsules, boxes and superquadrics, each at its pose of the step
+            (the safety layer's dampers take each obstacle's velocity from the forward
+            differences of its midpoint or centre).
         orientation_dmp: where the scenario has a `goal_orientation`, the end effector's
             orientation DMP (dim 3; `jaxdmp.orientation.imitate_orientation`, or
             `dmp_params` with the position DMP's tau and alpha); None: the position DMP's

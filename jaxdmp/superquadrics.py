@@ -79,6 +79,11 @@ with respect to the capsule, the centre, the rotation, the semi-axes and the exp
 derivative of the maximum (exact wherever the maximiser is unique; a subgradient elsewhere).
 t* splits the derivative between a and b when the optimum is on the kink (n* perpendicular to
 the segment): the axis point is recovered from the support point, x* = y* + (SD + r) n*.
+The normal and the witness points need the maximiser's own derivative (a push along the
+normal, a Jacobian at the witness): one Newton step on the chart tangent at n* (2-D where the
+optimum is an end of the segment, 1-D along the kink where it is interior), its Hessian at
+stopped inputs, gives dn*/dtheta by the implicit function theorem; taken in value (when it is
+below 1e-4 rad) it also refines n*. Checked against central differences (witnesses, normal).
 Every power, root and quotient is guarded (double where), so values and gradients are finite
 for every finite input (zero-length capsules, segments through the body, flat semi-axes,
 exponents near 0 and 2).
@@ -95,7 +100,8 @@ import numpy as np
 from jaxdmp import _checks
 from jaxdmp.geometry import Capsule, Separation, as_capsule
 
-__all__ = ["Superquadric", "capsule_superquadric_separation", "ellipsoid", "superquadric"]
+__all__ = ["Superquadric", "capsule_superquadric_separation", "check_superquadric", "ellipsoid",
+           "superquadric"]
 
 _GOLD = float((np.sqrt(5.0) - 1.0) / 2.0)  # a Python float: never promotes float32
 _WINDOW = 4.0  # half-width of the main chart: tan(76 degrees)
@@ -166,6 +172,37 @@ def ellipsoid(center, semi_axes, rotation=None) -> Superquadric:
     _checks.check_last_axis("semi_axes", s, 3)
     ones = np.ones((*np.shape(s)[:-1], 2), dtype=_checks.float_dtype(s))
     return superquadric(center, semi_axes, ones, rotation)
+
+
+def check_superquadric(sq, name: str = "superquadric") -> Superquadric:
+    """The Python-boundary checks of a Superquadric built by hand: finite fields of the right
+    shapes sharing one batch shape, semi-axes > 0, exponents in (0, 2), rotations orthonormal
+    (where the values are on the host)."""
+    if not isinstance(sq, Superquadric):
+        raise TypeError(f"{name}: expected a jaxdmp Superquadric (see jaxdmp.superquadrics."
+                        f"superquadric), got {type(sq).__name__}")
+    tails = (("center", (3,)), ("rotation", (3, 3)), ("semi_axes", (3,)), ("exponents", (2,)))
+    for f, tail in tails:
+        v = _checks.check_finite(f"{name}.{f}", _checks.as_array(f"{name}.{f}", getattr(sq, f)))
+        if tuple(np.shape(v)[-len(tail):]) != tail:
+            raise ValueError(f"{name}.{f}: expected shape (..., {', '.join(map(str, tail))}), "
+                             f"got {tuple(np.shape(v))}")
+    sv = _checks.host_values(sq.semi_axes)
+    if sv is not None and not np.all(np.asarray(sv) > 0):
+        raise ValueError(f"{name}.semi_axes: expected values > 0")
+    ev = _checks.host_values(sq.exponents)
+    if ev is not None and not np.all((np.asarray(ev) > 0) & (np.asarray(ev) < 2)):
+        raise ValueError(f"{name}.exponents: expected values in (0, 2) (convex, smooth "
+                         "superquadrics)")
+    _checks.rotation_matrix(f"{name}.rotation", sq.rotation,
+                            _checks.float_dtype(_checks.as_array(f"{name}.rotation",
+                                                                 sq.rotation)))
+    shapes = {tuple(np.shape(getattr(sq, f))[:np.ndim(getattr(sq, f)) - len(t)])
+              for f, t in tails}
+    if len(shapes) != 1:
+        raise ValueError(f"{name}: center, rotation, semi_axes and exponents must share their "
+                         f"batch shape, got {sorted(shapes)}")
+    return sq
 
 
 # ------------------------------------------------------------------ kernels (pure, jit)
@@ -325,6 +362,83 @@ def _solve(pa, pb, semi, p_out, p_in, q_out, q_in, iterations):
     return best[..., 0], best[..., 1], best[..., 2]
 
 
+def _d1(f, x):
+    """The elementwise derivative of f at x (f acts elementwise on arrays of x's shape)."""
+    return jax.jvp(f, (x,), (jnp.ones_like(x),))[1]
+
+
+def _implicit_direction(n, pa, pb, semi, p_out, p_in, end):
+    """The solver's maximiser n (stopped, unit, body frame) made differentiable by the
+    implicit function theorem: n + delta, delta one Newton step of the maximisation of
+    G(n) / |n| on the chart tangent at n (~0 at the solver's optimum; its derivative
+    -H^-1 dg/dtheta is the derivative of the maximiser). H is taken at stopped
+    inputs (its own derivative meets g = 0). `end`: 0 the optimum's segment point is a, 1 b
+    (G smooth: a 2-D step), -1 interior (n on the kink n.d = 0: a 1-D step along the kink,
+    which moves with d). Where H is not safely negative definite the step is 0 (the
+    direction's derivative dropped: flat faces, where the witness is not unique)."""
+    sg = jax.lax.stop_gradient
+    d = tuple(pb[i] - pa[i] for i in range(3))
+    t1, t2 = _chart_basis(n, tuple(sg(c) for c in d))
+    zero = jnp.zeros_like(n[0])
+    live = (pa, pb, semi, p_out, p_in)
+    stopped = jax.tree.map(sg, live)
+
+    def chart(u, v):
+        return tuple(n[i] + u * t1[i] + v * t2[i] for i in range(3))
+
+    def f_end(u, v, args):
+        pa, pb, semi, p_out, p_in = args
+        m = chart(u, v)
+        p = tuple(jnp.where(end == 1, pb[i], pa[i]) for i in range(3))
+        h, _ = _nested(*m, *semi, p_out, p_in)
+        return (_dot3(m, p) - h) / jnp.sqrt(_dot3(m, m))
+
+    td = _dot3(t1, d)
+    td_ok = jnp.abs(td) > 1e-12 * jnp.sqrt(_dot3(d, d)) + 1e-300
+
+    def kink_u(v, args):  # u keeping the chart point on the kink n.d = 0 (d of args)
+        pa, pb = args[0], args[1]
+        dd = tuple(pb[i] - pa[i] for i in range(3))
+        den = jnp.where(td_ok, _dot3(t1, dd), 1.0)
+        return -(_dot3(n, dd) + v * _dot3(t2, dd)) / den
+
+    def f_kink(v, args):
+        pa, _, semi, p_out, p_in = args
+        m = chart(kink_u(v, args), v)
+        h, _ = _nested(*m, *semi, p_out, p_in)
+        return (_dot3(m, pa) - h) / jnp.sqrt(_dot3(m, m))
+
+    # 2-D step (an end point).
+    gu = _d1(lambda u: f_end(u, zero, live), zero)
+    gv = _d1(lambda v: f_end(zero, v, live), zero)
+    huu = _d1(lambda u: _d1(lambda w: f_end(w, zero, stopped), u), zero)
+    hvv = _d1(lambda v: _d1(lambda w: f_end(zero, w, stopped), v), zero)
+    huv = _d1(lambda v: _d1(lambda u: f_end(u, v, stopped), zero), zero)
+    det = huu * hvv - huv * huv
+    ok2 = (huu < 0) & (det > 1e-12 * (huu * huu + hvv * hvv)) & jnp.isfinite(det)
+    det_safe = jnp.where(ok2, det, 1.0)
+    du2 = jnp.where(ok2, -(hvv * gu - huv * gv) / det_safe, 0.0)
+    dv2 = jnp.where(ok2, -(huu * gv - huv * gu) / det_safe, 0.0)
+    # 1-D step along the kink.
+    gk = _d1(lambda v: f_kink(v, live), zero)
+    hk = _d1(lambda v: _d1(lambda w: f_kink(w, stopped), v), zero)
+    okk = (hk < 0) & td_ok & jnp.isfinite(hk) & (jnp.abs(hk) > 1e-12 * (jnp.abs(huu)
+                                                                       + jnp.abs(hvv)))
+    dvk = jnp.where(okk, -gk / jnp.where(okk, hk, -1.0), 0.0)
+    duk = jnp.where(okk, kink_u(dvk, live), 0.0)
+    kink = end < 0
+    du, dv = jnp.where(kink, duk, du2), jnp.where(kink, dvk, dv2)
+    ok = jnp.isfinite(du) & jnp.isfinite(dv)
+    du, dv = jnp.where(ok, du, 0.0), jnp.where(ok, dv, 0.0)
+    # A small step is also taken in value: it refines the direction the golden-section search
+    # leaves ~sqrt(eps) off (G is flat at its maximum), so the witnesses are smooth functions
+    # of the inputs. A larger one (a solve far from stationary, e.g. deep inside) is not.
+    small = sg(du * du + dv * dv) < 1e-8
+    du = jnp.where(small, du, du - sg(du))
+    dv = jnp.where(small, dv, dv - sg(dv))
+    return _unit3(chart(du, dv), n)
+
+
 def _kernel(a, b, r, center, rotation, semi, expo, iterations):
     """Separation of capsules (a, b, r) and superquadrics, all broadcast to one batch shape."""
     sg = jax.lax.stop_gradient
@@ -341,7 +455,7 @@ def _kernel(a, b, r, center, rotation, semi, expo, iterations):
                sg(q_in), iterations)
     n = tuple(sg(c) for c in n)
     semi_c = split(semi)
-    h, y = _nested(*n, *semi_c, p_out, p_in)  # support value and point, differentiable
+    h, y = _nested(*n, *semi_c, p_out, p_in)  # support value and point at the stopped n
     pa_c, pb_c = split(pa), split(pb)
     gap_a, gap_b = _dot3(n, pa_c), _dot3(n, pb_c)
     value = jnp.minimum(gap_a, gap_b) - h  # the lower bound G(n*): the reported value
@@ -350,18 +464,28 @@ def _kernel(a, b, r, center, rotation, semi, expo, iterations):
     d = tuple(pb_c[i] - pa_c[i] for i in range(3))
     dd = _dot3(d, d)
     tiny = float(np.finfo(np.dtype(dtype)).tiny) ** 0.5
-    x_guess = tuple(y[i] + value * n[i] - pa_c[i] for i in range(3))
-    t_proj = jnp.clip(_dot3(x_guess, d) / jnp.where(dd > tiny, dd, 1.0), 0.0, 1.0)
     nd = gap_b - gap_a
     tol = 1e-7 * jnp.sqrt(dd)
-    t_star = sg(jnp.where(dd > tiny, jnp.where(nd > tol, 0.0, jnp.where(nd < -tol, 1.0, t_proj)),
-                          0.0))
+    long = dd > tiny
+    end = sg(jnp.where(long, jnp.where(nd > tol, 0, jnp.where(nd < -tol, 1, -1)), 0))
+    x_guess = tuple(y[i] + value * n[i] - pa_c[i] for i in range(3))
+    t_proj = jnp.clip(_dot3(x_guess, d) / jnp.where(long, dd, 1.0), 0.0, 1.0)
+    t_star = sg(jnp.where(end < 0, t_proj, end.astype(dtype)))
+    # The distance: Danskin's derivative (n*, t* stopped; exact at a unique maximiser).
     g_t = gap_a + t_star * nd - h  # = value at the optimum, with the derivative split by t*
     axis_distance = sg(value) + g_t - sg(g_t)
-    n_world = jnp.einsum("...ij,...j->...i", rotation, jnp.stack(n, axis=-1))
+    # The witnesses and the normal: from the maximiser made differentiable (implicit function
+    # theorem), so that what reads them (a push along the normal, the Jacobian at the witness
+    # point) has the derivative of the true maximiser, not of a frozen direction.
+    n_live = _implicit_direction(n, split(pa), split(pb), semi_c, p_out, p_in, end)
+    _, y_live = _nested(*n_live, *semi_c, p_out, p_in)
+    x_live = tuple(y_live[i] + axis_distance * n_live[i] - pa_c[i] for i in range(3))
+    t_live = jnp.where(end < 0, jnp.clip(_dot3(x_live, d) / jnp.where(long, dd, 1.0), 0.0,
+                                         1.0), t_star)
+    n_world = jnp.einsum("...ij,...j->...i", rotation, jnp.stack(n_live, axis=-1))
     normal = -n_world  # from the capsule towards the superquadric
-    point_y = center + jnp.einsum("...ij,...j->...i", rotation, jnp.stack(y, axis=-1))
-    axis_point = a + t_star[..., None] * (b - a)
+    point_y = center + jnp.einsum("...ij,...j->...i", rotation, jnp.stack(y_live, axis=-1))
+    axis_point = a + t_live[..., None] * (b - a)
     point_x = axis_point + r[..., None] * normal
     return Separation(axis_distance - r, point_x, point_y, normal)
 

@@ -36,12 +36,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxdmp import _checks
-from jaxdmp.boxes import Box, point_box
+from jaxdmp import _checks, solids
 from jaxdmp.control import ControlConfig, Gains
 from jaxdmp.dmp import DMP, _as_dmp, check_stable
 from jaxdmp.geometry import NO_CONTACT, Capsule, _separation
-from jaxdmp.monitor import has_boxes
 from jaxdmp.rollout import (
     Scenario,
     Trajectory,
@@ -140,14 +138,14 @@ def _ee_clearance(tr: Trajectory, sc: Scenario, dt, n_batch_dims):
     pt = Capsule(x[..., None, :], x[..., None, :], jnp.zeros(x.shape[:-1] + (1,), dtype))
     d = _separation(pt, caps).distance
     d = jnp.min(jnp.where(mask, d, jnp.asarray(NO_CONTACT, dtype)), axis=-1)
-    if has_boxes(sc.obstacles):  # static boxes: the same at every step
-        bx, bmask = sc.obstacles.boxes, sc.obstacles.box_mask
-        if arms:
-            bx = jax.tree.map(lambda v, k: jnp.expand_dims(v, v.ndim - k), bx,
-                              Box(2, 3, 2))  # an arm axis before the box axis
-            bmask = jnp.expand_dims(bmask, n_batch_dims)
-        _, bd = point_box(x, bx, bmask)
-        d = jnp.minimum(d, jnp.min(bd, axis=-1))
+    for kind in solids.present(sc.obstacles):  # static solids: the same at every step
+        prims, kmask = solids.block(sc.obstacles, kind, dtype)
+        if arms:  # an arm axis before the solids' axis
+            n = kmask.ndim
+            prims = jax.tree.map(lambda v, n=n: jnp.expand_dims(v, n - 1), prims)
+            kmask = jnp.expand_dims(kmask, n_batch_dims)
+        _, kd = solids.point_closest(kind, x, prims, kmask)
+        d = jnp.minimum(d, jnp.min(kd, axis=-1))
     return d
 
 

@@ -83,7 +83,7 @@ def test_obstacles_box_block_pads_and_validates():
     assert both.spheres  # the capsule block keeps its own kernels
     with pytest.raises(ValueError, match="box_mask, box_capacity: given without boxes"):
         jaxdmp.obstacles(no_capsules(), box_mask=np.ones(2, bool))
-    with pytest.raises(TypeError, match="give capsules, boxes, or both"):
+    with pytest.raises(TypeError, match="give capsules, boxes, superquadrics"):
         jaxdmp.obstacles()
     with pytest.raises(ValueError, match="box_capacity: 1 is below the 2 boxes"):
         jaxdmp.obstacles(boxes=bx, box_capacity=1)

@@ -209,6 +209,56 @@ def test_superquadrics_against_brute_force(pool, name):
     assert np.all(d[inside] < 0)
 
 
+def barr_surface(h, e, m):
+    """Surface points of a superquadric (body frame) by Barr's parametrisation on an
+    m x 2m grid of (eta, omega): dense on the edges of boxy shapes."""
+    eta = np.linspace(-np.pi / 2, np.pi / 2, m)
+    om = np.linspace(-np.pi, np.pi, 2 * m, endpoint=False)
+    eta, om = np.meshgrid(eta, om, indexing="ij")
+    f = lambda w, p: np.sign(w) * np.abs(w) ** p  # noqa: E731
+    return np.stack([h[0] * f(np.cos(eta), e[0]) * f(np.cos(om), e[1]),
+                     h[1] * f(np.cos(eta), e[0]) * f(np.sin(om), e[1]),
+                     h[2] * f(np.sin(eta), e[0])], -1).reshape(-1, 3)
+
+
+@pytest.mark.parametrize("name", ["ellipsoid", "rounded"])
+def test_superquadrics_against_coal_convex(pool, name):
+    """coal's GJK on the convex hull (`coal.Convex.convexHull`) of 120 x 240 surface points:
+    the hull lies inside the solid, so coal's distance is an upper bound, within the hull's
+    deviation from the surface of the true one; ours is a lower bound (apart): they bracket
+    it, and coal's convex route confirms the value and the sign of every separated pair."""
+    (a, b, r, c, rot, h, e), sep = pool[name]
+    d = sep.distance
+    req = coal.DistanceRequest()
+    req.gjk_tolerance = 1e-12
+    gaps, n = [], 0
+    for k in range(min(len(a), 24)):
+        if d[k] < 0.01:
+            continue  # overlapping or touching: coal's convex depth is another quantity
+        pts = coal.StdVec_Vec3s()
+        for p in barr_surface(h[k], e[k], 120):
+            pts.append(p)
+        hull = coal.Convex.convexHull(pts, False, "")
+        length = np.linalg.norm(b[k] - a[k])
+        z = (b[k] - a[k]) / length if length > 0 else np.array([0.0, 0, 1])
+        helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+        x = np.cross(helper, z)
+        x /= np.linalg.norm(x)
+        t1, t2 = coal.Transform3s(), coal.Transform3s()
+        t1.setTranslation(0.5 * (a[k] + b[k]))
+        t1.setRotation(np.stack([x, np.cross(z, x), z], 1))
+        t2.setTranslation(c[k])
+        t2.setRotation(rot[k])
+        res = coal.DistanceResult()
+        ref = coal.distance(coal.Capsule(r[k], length), t1, hull, t2, req, res)
+        gaps.append(ref - d[k])
+        n += 1
+    gaps = np.asarray(gaps)
+    assert n >= 8
+    assert np.all(gaps >= -1e-9)  # ours never exceeds the inner hull's distance
+    assert np.max(gaps) < 2e-3  # the hull's facets deviate from the surface by < 2 mm
+
+
 def test_small_exponents_approach_the_box(pool):
     """e = 0.01: the superquadric lies inside the box with half extents (a, b, c), within
     the Hausdorff distance H <= (2^(2 - 2/p*) - 1) |(a, b, c)| (Hoelder, twice; p* = 2/(2-e)),
@@ -294,6 +344,42 @@ def test_gradients_match_central_differences(exponents):
         return S.capsule_superquadric_separation(jaxdmp.Capsule(a, b, r), sq).distance
 
     check_grads(dist, (a, b, r, c, h), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-5,
+                rtol=1e-5)
+
+
+@pytest.mark.parametrize("exponents", [(1.0, 1.0), (0.6, 1.4)])
+def test_witness_and_normal_gradients_match_central_differences(exponents):
+    """The witness points and the normal (what the push and the safety layer's rows read)
+    carry the derivative of the true maximiser (the implicit function theorem's Newton step):
+    segments whose optimum is an end point, segments beside the body (the optimum on the
+    segment's interior, the kink), rotated bodies, and a point moved as one (a = b = x)."""
+    rng = np.random.default_rng(3)
+    a = np.array([[-0.8, 0.1 * k, 0.5] for k in range(4)] + [[0.5, 0.4, 0.3], [0.6, -0.5, 0.2]])
+    b = np.array([[0.9, 0.1 * k + 0.05, 0.5] for k in range(4)]
+                 + [[0.7, 0.9, 0.6], [0.2, -0.9, 0.4]])
+    n = a.shape[0]
+    r = rng.uniform(0.0, 0.1, n)
+    c = rng.normal(size=(n, 3)) * 0.02
+    rot = np.stack([np.eye(3)] * 2 + [rotation(rng) for _ in range(n - 2)])
+    h = rng.uniform(0.1, 0.3, (n, 3))
+    e = np.broadcast_to(np.asarray(exponents, float), (n, 2))
+
+    def witnesses(a, b, r, c, h):
+        s = S.capsule_superquadric_separation(jaxdmp.Capsule(a, b, r), S.Superquadric(c, rot, h, e))
+        return jnp.concatenate([s.point_x, s.point_y, s.normal], axis=-1)
+
+    d = S.capsule_superquadric_separation(jaxdmp.Capsule(a, b, r), S.Superquadric(
+        c, rot, h, e)).distance
+    assert np.all(np.asarray(d) > 0.01)  # apart: a unique maximiser
+    check_grads(witnesses, (a, b, r, c, h), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-5,
+                rtol=1e-5)
+
+    def point(x, c, h):  # the steering field's query: a zero-length capsule at x
+        s = S.capsule_superquadric_separation(jaxdmp.Capsule(x, x, jnp.zeros(n)),
+                                              S.Superquadric(c, rot, h, e))
+        return jnp.concatenate([s.point_y, s.normal], axis=-1)
+
+    check_grads(point, (a, c, h), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-5,
                 rtol=1e-5)
 
 
