@@ -56,7 +56,9 @@ def _boxes(quick, out):
     if pc:
         md += ["", f"Point cloud, one Gen3 (8 links) against {pc['points']} points: exact "
                f"nearest point per link {pc['nearest point per link, direct ms']:.2f} ms "
-               f"(goal <= 2 ms); voxel reduction to 2 cm spheres "
+               f"(goal <= 2 ms), the monitor's whole step (FK + nearest point per link) "
+               f"{pc['monitor step (FK + nearest point per link) ms']:.2f} ms; voxel "
+               f"reduction to 2 cm spheres "
                f"{pc['voxel reduction (2 cm, capacity 4096) ms']:.1f} ms a frame; links "
                f"against those spheres {pc['links against the voxel spheres ms']:.3f} ms"]
     ell = res.get("ellipsoids")

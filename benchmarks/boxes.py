@@ -11,6 +11,7 @@ depth, jaxdmp's the deepest axis point's: compared only for their sign).
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -20,7 +21,8 @@ import numpy as np
 
 import jaxdmp
 from benchmarks import timing
-from jaxdmp import boxes
+from jaxdmp import boxes, geometry
+from jaxdmp.monitor import _monitor
 
 
 def scene(B=1024, L=7, O=16, seed=0, dtype=np.float32):
@@ -213,15 +215,26 @@ def point_cloud(quick: bool) -> dict:
                          rng.uniform(0.1, 0.3, k)])]).astype(np.float32)
     arm = jaxdmp.kinova_gen3_arm()
     links = arm.kinematics(np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0], np.float32)).capsules
-    direct = point_clouds.point_obstacles(pts)
-    near = jax.jit(lambda c, o: jaxdmp.nearest(c, o.capsules, o.mask).separation.distance)
+    direct = point_clouds.point_obstacles(pts)  # zero-radius spheres (spheres=True)
+    # The library's path for sphere sets (what `jaxdmp.nearest` takes for concrete spheres,
+    # and the Monitor / Controller for `point_obstacles`): point-segment selection, the
+    # chunked argmin over the 1e5 points, the winners' exact separations.
+    near = jax.jit(lambda c, o: geometry._nearest(c, o.capsules, o.mask, True)
+                   .separation.distance)
     t_direct = timing.compile_and_time(near, links, direct, repeats=10 if quick else 30)
+    # One control step's monitoring: the Gen3's FK and every link's nearest point.
+    step = jax.jit(functools.partial(_monitor, arm,
+                                     config=jaxdmp.MonitorConfig(self_collision=False)))
+    q = np.array([[0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0]], np.float32)
+    t_step = timing.compile_and_time(lambda q, o: step(q, o, None).clearance, q, direct,
+                                     repeats=10 if quick else 30)
     reduce = jax.jit(lambda p: point_clouds._voxel_spheres(
         p, jax.numpy.ones(p.shape[0], bool), jax.numpy.float32(0.02), 4096))
     t_reduce = timing.compile_and_time(reduce, pts, repeats=5 if quick else 10)
     spheres = point_clouds.voxel_spheres(pts, 0.02, 4096).obstacles
     t_spheres = timing.compile_and_time(near, links, spheres, repeats=10 if quick else 30)
     return {"points": n, "nearest point per link, direct ms": 1e3 * t_direct["median_s"],
+            "monitor step (FK + nearest point per link) ms": 1e3 * t_step["median_s"],
             "voxel reduction (2 cm, capacity 4096) ms": 1e3 * t_reduce["median_s"],
             "links against the voxel spheres ms": 1e3 * t_spheres["median_s"],
             "goal (direct) ms": 2.0}

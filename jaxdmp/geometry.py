@@ -441,9 +441,15 @@ def _argmin_last(d, payload=None):
 
     XLA on CPU lowers `jnp.argmin` to a variadic reduction that does not vectorise (4x the
     cost of the whole distance kernel here); log2(M) rounds of `where` do. Ties keep the lower
-    index, like `jnp.argmin`.
+    index, like `jnp.argmin`. From `CHUNKED_ARGMIN` entries on (a point cloud's 1e5 points),
+    the rounds' strided reads cost more than the distances: the axis is cut into chunks of
+    `ARGMIN_CHUNK`, a plain `min` (vectorised, contiguous) finds each chunk's minimum, the
+    tournament picks the chunk and then the entry within it, and the payload is gathered at
+    the winner (the same index and value; tests/test_geometry.py against `jnp.argmin`).
     """
     n = d.shape[-1]
+    if n >= CHUNKED_ARGMIN:
+        return _chunked_argmin_last(d, payload)
     idx = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), d.shape)
     pay = () if payload is None else tuple(payload)
 
@@ -460,6 +466,26 @@ def _argmin_last(d, payload=None):
     if payload is None:
         return idx[..., 0], d[..., 0]
     return idx[..., 0], d[..., 0], tuple(v[..., 0] for v in pay)
+
+
+CHUNKED_ARGMIN = 4096  # entries from which `_argmin_last` takes the chunked path
+ARGMIN_CHUNK = 128  # its chunk length (the fastest of 64 - 1024 at 1e5 points, 2 cores)
+
+
+def _chunked_argmin_last(d, payload=None):
+    """`_argmin_last` for long axes (see there): chunk minima, then the tournament twice."""
+    n, c = d.shape[-1], ARGMIN_CHUNK
+    k = -(-n // c)
+    blocks = jnp.pad(d, [(0, 0)] * (d.ndim - 1) + [(0, k * c - n)],
+                     constant_values=jnp.inf).reshape(*d.shape[:-1], k, c)
+    j, _ = _argmin_last(jnp.min(blocks, axis=-1))  # the first chunk holding the minimum
+    i, d_min = _argmin_last(jnp.take_along_axis(blocks, j[..., None, None], axis=-2)[..., 0, :])
+    index = j * c + i
+    if payload is None:
+        return index, d_min
+    return index, d_min, tuple(
+        jnp.take_along_axis(jnp.broadcast_to(v, d.shape), index[..., None], axis=-1)[..., 0]
+        for v in payload)
 
 
 def _expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:

@@ -671,14 +671,16 @@ def test_perpendicular_unit_against_numpy():
                 eps=1e-6)
 
 
-@pytest.mark.parametrize("m", [1, 5, 16])
+@pytest.mark.parametrize("m", [1, 5, 16, 4096, 5001])
 def test_argmin_tournament_carries_the_payload(m):
     """`_argmin_last(d, payload)` against jnp.argmin and take_along_axis: ties keep the lower
-    index, rows of inf (no candidate) give index 0, odd sizes are padded."""
-    from jaxdmp.geometry import _argmin_last
+    index, rows of inf (no candidate) give index 0, odd sizes are padded; from 4096 entries
+    on the chunked path (a chunk length's multiple, and one padded)."""
+    from jaxdmp.geometry import CHUNKED_ARGMIN, _argmin_last
 
+    assert (m >= CHUNKED_ARGMIN) == (m in (4096, 5001))
     rng = np.random.default_rng(m)
-    d = rng.integers(0, 4, size=(7, 3, m)).astype(float)  # many ties
+    d = rng.integers(0, 4 if m < 100 else 4000, size=(7, 3, m)).astype(float)  # many ties
     d[0, 0] = np.inf
     pay = tuple(rng.normal(size=(7, 3, m)) for _ in range(2))
     idx, dmin, got = jax.jit(_argmin_last)(jnp.asarray(d), tuple(map(jnp.asarray, pay)))
