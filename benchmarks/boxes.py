@@ -163,6 +163,17 @@ def ellipsoids(coal, quick: bool) -> dict:
                      "compile_s": t["compile_s"]})
         if e == 1.0:
             got = np.asarray(fn(caps, sq).distance)
+            # The obstacles' float32 solve (`solids.ITERATIONS`: 12 golden steps a level),
+            # what the monitor and the controller run for a link's nearest superquadric.
+            from jaxdmp import solids
+
+            obstacle = jax.jit(lambda caps, sq, k=solids.SUPERQUADRIC: solids._call(
+                k.separation, k, caps.a, caps.b, caps.radius, sq, False).distance)
+            t = timing.compile_and_time(obstacle, caps, sq, repeats=3 if quick else 5)
+            rows.append({"impl": "jaxdmp ellipsoid, the obstacles' solve (12 steps, float32)",
+                         "ms": 1e3 * t["median_s"],
+                         "ns_per_pair": 1e9 * t["median_s"] / (B * L * O),
+                         "compile_s": t["compile_s"]})
     rng = np.random.default_rng(4)
     k = 200 if quick else 2000
     idx = [tuple(rng.integers(0, n) for n in (B, L, O)) for _ in range(k)]
