@@ -33,6 +33,7 @@ from jaxdmp.geometry import (
     _packed,
     _separation,
     _separation_components,
+    _sphere_selection,
     _stacked,
     _unpacked,
     as_capsule,
@@ -335,7 +336,12 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
     ocaps = jax.tree.map(lambda v: jnp.expand_dims(v, -2 if v.ndim == obs.mask.ndim else -3),
                          ocaps)  # (..., 1, O): shared by the A arms of a scene
     omask = obs.mask[..., None, None, :]  # (..., 1, 1, O) against (..., A, Lm, O)
-    index, valid, win = _nearest_candidates(mon, ocaps, omask)
+    if obs.spheres:  # point-segment selection (a point cloud: 1e5 zero-radius spheres)
+        index, valid, (cx, cy, cz, cr) = _sphere_selection(mon, ocaps, omask)
+        centre = jnp.stack([cx, cy, cz], axis=-1)
+        win = jnp.concatenate([centre, centre, cr[..., None]], axis=-1)  # packed rows
+    else:
+        index, valid, win = _nearest_candidates(mon, ocaps, omask)
     # The winners' exact separations and the self pairs' in one kernel, on packed [a, b, r]
     # rows: on one arm every kernel launch counts (~0.5 us each, ~10 for a separation).
     self_on = bool(config.self_collision and arm.self_pairs)
