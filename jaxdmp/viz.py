@@ -31,6 +31,7 @@ __all__ = [
     "animate_rollout",
     "capsule_pose",
     "draw_boxes",
+    "draw_superquadrics",
     "draw_capsules",
     "export_html",
     "meshcat_visualizer",
@@ -208,22 +209,78 @@ def draw_boxes(vis, boxes, path: str, color: int = 0x888888, *, opacity: float =
         The node names drawn, in flattened order.
     """
     mg = _meshcat().geometry
-    c = np.asarray(boxes.center, np.float64).reshape(-1, 3)
-    rot = np.asarray(boxes.rotation, np.float64).reshape(-1, 3, 3)
     h = np.asarray(boxes.half_extents, np.float64).reshape(-1, 3)
-    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(rot)) and np.all(np.isfinite(h))):
-        raise ValueError("boxes: non-finite values")
+    return _draw_posed(vis, boxes, path, color, opacity, mask, (h,), "boxes",
+                       lambda i: mg.Box(2.0 * np.maximum(h[i], _TINY)))
+
+
+def _draw_posed(vis, solid, path, color, opacity, mask, shape, what, geometry) -> list[str]:
+    """Draws posed solids (a `center` (..., 3) and `rotation` (..., 3, 3)) under
+    `vis[path]/<i>`: `geometry(i)` is solid i's meshcat geometry in its body frame; `shape`
+    holds the per-solid shape arrays, checked finite with the pose."""
+    c = np.asarray(solid.center, np.float64).reshape(-1, 3)
+    rot = np.asarray(solid.rotation, np.float64).reshape(-1, 3, 3)
+    if not all(np.all(np.isfinite(v)) for v in (c, rot, *shape)):
+        raise ValueError(f"{what}: non-finite values")
     keep = np.ones(c.shape[0], bool) if mask is None else np.broadcast_to(
-        np.asarray(mask, bool), np.shape(boxes.center)[:-1]).reshape(-1)
+        np.asarray(mask, bool), np.shape(solid.center)[:-1]).reshape(-1)
     names = []
     for i in np.flatnonzero(keep):
         node = vis[path][str(i)]
-        node.set_object(mg.Box(2.0 * np.maximum(h[i], _TINY)), _material(color, opacity))
+        node.set_object(geometry(i), _material(color, opacity))
         tf = np.eye(4)
         tf[:3, :3], tf[:3, 3] = rot[i], c[i]
         node.set_transform(tf)
         names.append(str(i))
     return names
+
+
+def _superquadric_mesh(semi, expo, m: int = 20):
+    """Vertices (V, 3) and triangles (F, 3) of a superquadric's surface in its body frame:
+    Barr's parametrisation on an m x 2m grid of (eta, omega) (dense on the edges of boxy
+    shapes), the poles closed by fans."""
+    f = lambda w, p: np.sign(w) * np.abs(w) ** p  # noqa: E731
+    eta = np.linspace(-np.pi / 2, np.pi / 2, m + 1)[1:-1]  # the rings between the poles
+    om = np.linspace(-np.pi, np.pi, 2 * m, endpoint=False)
+    et, o = np.meshgrid(eta, om, indexing="ij")
+    ring = np.stack([semi[0] * f(np.cos(et), expo[0]) * f(np.cos(o), expo[1]),
+                     semi[1] * f(np.cos(et), expo[0]) * f(np.sin(o), expo[1]),
+                     semi[2] * f(np.sin(et), expo[0])], -1).reshape(-1, 3)
+    verts = np.concatenate([ring, [[0.0, 0.0, -semi[2]], [0.0, 0.0, semi[2]]]])
+    n_r, n_o = eta.size, om.size
+    south, north = len(verts) - 2, len(verts) - 1
+    faces = []
+    for i in range(n_r - 1):
+        for j in range(n_o):
+            a, b = i * n_o + j, i * n_o + (j + 1) % n_o
+            faces += [(a, b, b + n_o), (a, b + n_o, a + n_o)]
+    for j in range(n_o):
+        faces.append((south, (j + 1) % n_o, j))
+        top = (n_r - 1) * n_o
+        faces.append((north, top + j, top + (j + 1) % n_o))
+    return verts, np.asarray(faces, np.uint32)
+
+
+def draw_superquadrics(vis, sq, path: str, color: int = 0x888888, *, opacity: float = 1.0,
+                       mask=None) -> list[str]:
+    """Draws superquadrics (`jaxdmp.superquadrics.Superquadric`, any batch shape) as surface
+    meshes under `vis[path]/<i>`.
+
+    Args:
+        vis: a `meshcat.Visualizer`. sq: Superquadric (...), metres. path: meshcat path.
+        color: 0xRRGGBB. opacity: in (0, 1]. mask: optional bool (...); False: not drawn.
+    Returns:
+        The node names drawn, in flattened order.
+    """
+    mg = _meshcat().geometry
+    h = np.asarray(sq.semi_axes, np.float64).reshape(-1, 3)
+    e = np.asarray(sq.exponents, np.float64).reshape(-1, 2)
+
+    def mesh(i):
+        verts, faces = _superquadric_mesh(np.maximum(h[i], _TINY), np.clip(e[i], 0.01, 1.99))
+        return mg.TriangularMeshGeometry(verts, faces)
+
+    return _draw_posed(vis, sq, path, color, opacity, mask, (h, e), "superquadrics", mesh)
 
 
 def _arm_list(arm_capsules) -> list:
@@ -251,7 +308,8 @@ def _draw_line(vis, path: str, points: np.ndarray, color: int) -> None:
 def show_scene(vis, arm_capsules=None, obstacles=None, goal=None, trail=None, *,
                obstacle_mask=None, path: str = "jaxdmp", goal_radius: float = 0.03,
                obstacle_opacity: float = 0.6, arm_colors: Sequence[int] = ARM_COLORS,
-               clear: bool = True, boxes=None, box_mask=None) -> None:
+               clear: bool = True, boxes=None, box_mask=None, superquadrics=None,
+               superquadric_mask=None) -> None:
     """Draws a static scene: arms, obstacles, goal and end-effector trail(s).
 
     Args:
@@ -264,6 +322,8 @@ def show_scene(vis, arm_capsules=None, obstacles=None, goal=None, trail=None, *,
         path: meshcat path of the scene; with `clear` it is deleted first.
         boxes, box_mask: optional Box (B,) obstacles (`Obstacles.boxes`) and their mask,
             drawn under `<path>/boxes/<k>`.
+        superquadrics, superquadric_mask: optional Superquadric (S,) obstacles
+            (`Obstacles.superquadrics`) and their mask, drawn under `<path>/superquadrics/<k>`.
     """
     _meshcat()
     if clear:
@@ -276,6 +336,9 @@ def show_scene(vis, arm_capsules=None, obstacles=None, goal=None, trail=None, *,
     if boxes is not None:
         draw_boxes(vis, boxes, f"{path}/boxes", OBSTACLE_COLOR, opacity=obstacle_opacity,
                    mask=box_mask)
+    if superquadrics is not None:
+        draw_superquadrics(vis, superquadrics, f"{path}/superquadrics", OBSTACLE_COLOR,
+                           opacity=obstacle_opacity, mask=superquadric_mask)
     if goal is not None:
         _draw_goal(vis, f"{path}/goal", _points_np(goal, "goal", 1), goal_radius)
     if trail is not None:

@@ -265,6 +265,39 @@ def test_boxes_render_in_headless_chromium(vis, tmp_path):
     _assert_rendered(_screenshot(html, tmp_path))
 
 
+def test_superquadric_mesh_lies_on_the_surface():
+    """Every vertex of the drawn mesh satisfies Barr's inside-outside function F = 1, and
+    the triangles index the vertices (a closed fan at each pole)."""
+    from jaxdmp.viz import _superquadric_mesh
+
+    for semi, e in (((0.3, 0.2, 0.1), (1.0, 1.0)), ((0.1, 0.05, 0.2), (0.3, 1.6))):
+        verts, faces = _superquadric_mesh(np.asarray(semi), np.asarray(e), 12)
+        a, b, c = semi
+        inner = np.abs(verts[:, 0] / a) ** (2 / e[1]) + np.abs(verts[:, 1] / b) ** (2 / e[1])
+        f = inner ** (e[1] / e[0]) + np.abs(verts[:, 2] / c) ** (2 / e[0])
+        np.testing.assert_allclose(f, 1.0, atol=1e-9)
+        assert faces.min() == 0 and faces.max() == len(verts) - 1
+        # Each edge of a closed surface is shared by exactly two triangles.
+        edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]),
+                        axis=1)
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        assert np.all(counts == 2)
+
+
+def test_superquadrics_render_in_headless_chromium(vis, tmp_path):
+    """Superquadric obstacles alone: the obstacle colour is on the page."""
+    from jaxdmp.superquadrics import superquadric
+
+    sq = superquadric(np.array([[0.6, 0.0, 0.3], [0.0, 0.6, 0.5]]),
+                      np.array([[0.2, 0.3, 0.1], [0.1, 0.1, 0.25]]),
+                      np.array([[1.0, 1.0], [0.4, 0.4]]))
+    show_scene(vis, _arm(), None, goal=np.array([0.5, -0.2, 0.6]), goal_radius=0.06,
+               superquadrics=sq, superquadric_mask=np.array([True, True]))
+    set_camera(vis, [1.3, 1.1, 1.0])
+    html = export_html(vis, tmp_path / "superquadrics.html")
+    _assert_rendered(_screenshot(html, tmp_path))
+
+
 def test_animation_html_renders_in_headless_chromium(tmp_path):
     caps, ee = _rollout()
     # A visualizer of its own: the animation stays on the scene root until replaced.
