@@ -61,6 +61,15 @@ def _boxes(quick, out):
                f"reduction to 2 cm spheres "
                f"{pc['voxel reduction (2 cm, capacity 4096) ms']:.1f} ms a frame; links "
                f"against those spheres {pc['links against the voxel spheres ms']:.3f} ms"]
+        md += ["", f"Peers, same points and links: NumPy brute force (float64) "
+               f"{pc['NumPy brute force (float64) ms']:.1f} ms a step (ours equal to "
+               f"{pc['max |ours - brute force| m']:.1e} m in float32)"
+               + ("" if "coal octree (1 cm) per step ms" not in pc else
+                  f"; coal's octree of 1 cm cells {pc['coal octree (1 cm) per step ms']:.2f} ms "
+                  f"a step (one coal.distance per link from Python; built in "
+                  f"{pc['coal octree build s']:.2f} s; to the cells, "
+                  f"{pc['max |coal octree - brute force| m'] * 1e3:.1f} mm from the exact "
+                  f"distance)")]
     ell = res.get("ellipsoids")
     if ell:
         md += ["", f"### Capsule-ellipsoid / superquadric signed distance: all pairs, "

@@ -90,7 +90,7 @@ def main(quick: bool = False) -> dict:
                 float(np.max(np.abs(ours[apart] - ref[apart]))),
                 "sign agreement": float(np.mean((ours < 0) == (ref < 0))),
                 "speed-up vs coal": per / (t["median_s"] / n_pairs)})
-    out["point cloud"] = point_cloud(quick)
+    out["point cloud"] = point_cloud(quick, coal)
     out["ellipsoids"] = ellipsoids(coal, quick)
     out["mixed sets"] = mixed_sets(quick)
     return out
@@ -206,11 +206,48 @@ def ellipsoids(coal, quick: bool) -> dict:
     return out
 
 
-def point_cloud(quick: bool) -> dict:
+def _segment_point_distances(a, b, r, pts):
+    """Brute-force NumPy peer (float64): every link's exact distance to its nearest point,
+    (L,) link capsules against (N, 3) points, vectorised over the (L, N) pairs."""
+    a, b, pts = (np.asarray(v, np.float64) for v in (a, b, pts))
+    d = b - a
+    w = pts[None] - a[:, None]  # (L, N, 3)
+    t = np.clip(np.einsum("lnk,lk->ln", w, d) / np.maximum(np.sum(d * d, -1), 1e-30)[:, None],
+                0.0, 1.0)
+    gap = w - t[..., None] * d[:, None]
+    return np.sqrt(np.min(np.einsum("lnk,lnk->ln", gap, gap), axis=1)) - np.asarray(r)
+
+
+def _coal_octree_step(coal, a, b, r, pts, resolution):
+    """coal's octree peer: the cloud as a `coal.OcTree` of `resolution` cells (built once,
+    seconds returned apart) and a step's distances, one `coal.distance` per link capsule
+    from Python (to the occupied cells' boxes: up to one cell diagonal, resolution *
+    sqrt(3), below the points' distance)."""
+    from benchmarks.scaling import _coal_shape
+
+    t0 = time.perf_counter()
+    tree = coal.makeOctree(np.asarray(pts, np.float64), resolution)
+    build = time.perf_counter() - t0
+    shapes = [_coal_shape(coal, a[i], b[i], r[i]) for i in range(len(r))]
+    req, res, eye = coal.DistanceRequest(), coal.DistanceResult(), coal.Transform3s()
+
+    def step():
+        out = []
+        for shape, tf in shapes:
+            res.clear()
+            out.append(coal.distance(shape, tf, tree, eye, req, res))
+        return np.asarray(out)
+
+    return build, step
+
+
+def point_cloud(quick: bool, coal=None) -> dict:
     """One Gen3 (8 link capsules) against N = 1e5 points of a tabletop scene's surfaces: the
     exact nearest point per link
     (every point a zero-radius sphere), the voxel reduction (2 cm, one camera frame), and the
-    links against its spheres; jitted, median ms."""
+    links against its spheres; jitted, median ms. Peers in the same run: the same exact
+    distances by brute force in NumPy, and coal's octree (1 cm cells) with one
+    `coal.distance` per link."""
     from jaxdmp import point_clouds
 
     n = 10_000 if quick else 100_000
@@ -244,11 +281,25 @@ def point_cloud(quick: bool) -> dict:
     t_reduce = timing.compile_and_time(reduce, pts, repeats=5 if quick else 10)
     spheres = point_clouds.voxel_spheres(pts, 0.02, 4096).obstacles
     t_spheres = timing.compile_and_time(near, links, spheres, repeats=10 if quick else 30)
-    return {"points": n, "nearest point per link, direct ms": 1e3 * t_direct["median_s"],
+    out = {"points": n, "nearest point per link, direct ms": 1e3 * t_direct["median_s"],
             "monitor step (FK + nearest point per link) ms": 1e3 * t_step["median_s"],
             "voxel reduction (2 cm, capacity 4096) ms": 1e3 * t_reduce["median_s"],
             "links against the voxel spheres ms": 1e3 * t_spheres["median_s"],
             "goal (direct) ms": 2.0}
+    a, b, r = (np.asarray(v) for v in (links.a, links.b, links.radius))
+    ours = np.asarray(near(links, direct))
+    brute = _segment_point_distances(a, b, r, pts)
+    t_brute = timing.timed_calls(lambda: _segment_point_distances(a, b, r, pts),
+                                 repeats=3 if quick else 10)
+    out.update({"NumPy brute force (float64) ms": 1e3 * float(np.median(t_brute)),
+                "max |ours - brute force| m": float(np.max(np.abs(ours - brute)))})
+    if coal is not None:
+        build, step = _coal_octree_step(coal, a, b, r, pts, 0.01)
+        t_coal = timing.timed_calls(step, repeats=5 if quick else 20)
+        out.update({"coal octree (1 cm) per step ms": 1e3 * float(np.median(t_coal)),
+                    "coal octree build s": build,
+                    "max |coal octree - brute force| m": float(np.max(np.abs(step() - brute)))})
+    return out
 
 
 if __name__ == "__main__":
