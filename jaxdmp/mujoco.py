@@ -6,8 +6,10 @@ MuJoCo is the independent check of the library's capsule world: it collides the 
 (`../shared/reference/kinova_gen3_official/mjcf/scene.xml`, Kinova's own meshes).
 
 - `scene(arm, mjcf_path, obstacles)`: the model plus the obstacles as mocap geoms (spheres,
-  capsules; they can move), the library's links mapped to bodies, and the measured agreement
-  of the library's FK with MuJoCo's body poses.
+  capsules; they can move) and static geoms (boxes; ellipsoids; other superquadrics as
+  surface meshes, which MuJoCo collides as their convex hulls: inside the solid, so MuJoCo's
+  distance to one is at least the exact one), the library's links mapped to bodies, and the
+  measured agreement of the library's FK with MuJoCo's body poses.
 - `replay(scene, trajectory)`: per step MuJoCo's arm-obstacle contacts and `mj_geomDistance`
   per link, beside the library's per-link distance (capsule model, `jaxdmp.monitor`).
 - `closed_loop(scene, controller, steps, rate_hz)`: MuJoCo's servos plus gravity compensation
@@ -29,13 +31,19 @@ import jax
 import mujoco
 import numpy as np
 
+from jaxdmp import solids
 from jaxdmp.geometry import Capsule
 from jaxdmp.monitor import MonitorConfig, Obstacles, monitor
+from jaxdmp.monitor import obstacles as _obstacle_set
+from jaxdmp.superquadrics import surface_mesh
 
 __all__ = ["ClosedLoopResult", "Report", "Scene", "closed_loop", "replay", "scene"]
 
 _PARK = 1e3  # m: where a masked-out obstacle waits
 _CAPSULE, _SPHERE = mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE
+_BOX, _ELLIPSOID, _MESH = (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+                           mujoco.mjtGeom.mjGEOM_MESH)
+MESH_RINGS = 24  # a non-elliptic superquadric's surface mesh: `surface_mesh(..., m)`
 
 
 @dataclasses.dataclass
@@ -54,6 +62,9 @@ class Scene:
         fk_position_error, fk_rotation_error: largest difference (m, rad) between the
             library's link poses and MuJoCo's body poses at the checked configurations.
         distmax: m, the range of the distance queries (farther: reported as distmax).
+        solids: None, or the present boxes and superquadrics (static world geoms) as an
+            Obstacles without capsules (`jaxdmp.obstacles` of them); solid_geoms: their geom
+            ids, boxes first, in the order of their blocks.
     """
 
     model: object
@@ -72,6 +83,8 @@ class Scene:
     fk_position_error: float
     fk_rotation_error: float
     distmax: float
+    solids: Obstacles | None = None
+    solid_geoms: tuple = ()
 
 
 def _dtype():
@@ -79,15 +92,11 @@ def _dtype():
 
 
 def _obstacle_arrays(obstacles):
-    """(a (O, 3), b (O, 3), r (O,), mask (O,)) float64 NumPy from Obstacles, Capsule or None."""
+    """(a (O, 3), b (O, 3), r (O,), mask (O,)) float64 NumPy from Obstacles, Capsule or None:
+    the capsule block (the solids: `_solid_arrays`)."""
     if obstacles is None:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
     if isinstance(obstacles, Obstacles):
-        for field, plural in (("box_mask", "boxes"), ("superquadric_mask", "superquadrics")):
-            m = getattr(obstacles, field)
-            if m is not None and np.any(np.asarray(m)):
-                raise ValueError(f"obstacles: {plural} are not MuJoCo geoms of the scene yet "
-                                 "(spheres and capsules are); pass the capsules alone")
         caps, mask = obstacles.capsules, np.asarray(obstacles.mask)
     elif isinstance(obstacles, Capsule):
         caps, mask = obstacles, None
@@ -104,6 +113,48 @@ def _obstacle_arrays(obstacles):
             and np.all(r[mask] >= 0)):
         raise ValueError("obstacles: endpoints must be finite and radii non-negative")
     return a, b, r, np.asarray(mask, bool)
+
+
+def _solid_arrays(obstacles):
+    """The present boxes and superquadrics of one scene's Obstacles: (an Obstacles holding
+    them alone, or None; [(kind, fields as float64 NumPy)] in block order)."""
+    if not isinstance(obstacles, Obstacles) or not solids.present(obstacles):
+        return None, []
+    keep, found = {}, []
+    for kind in solids.present(obstacles):
+        prims = getattr(obstacles, kind.plural)
+        mask = np.asarray(getattr(obstacles, kind.mask_field), bool)
+        if mask.ndim != 1:
+            raise ValueError(f"obstacles: expected one scene's {kind.plural}, shape (K,), got "
+                             f"{mask.shape}; pick a scene of a batch first")
+        fields = [np.asarray(v, np.float64)[mask] for v in kind.fields(prims)]
+        if not all(np.all(np.isfinite(v)) for v in fields):
+            raise ValueError(f"obstacles: {kind.plural} must be finite")
+        if len(fields[0]):
+            keep[kind.plural] = kind.cls(*fields)
+            found += [(kind, tuple(v[i] for v in fields)) for i in range(len(fields[0]))]
+    if not found:
+        return None, []
+    return _obstacle_set(None, **keep), found
+
+
+def _add_solid(spec, name, kind, fields):
+    """A static world geom for one box or superquadric (`_solid_arrays` fields)."""
+    center, rotation, *shape = fields
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rotation).ravel())
+    rgba = [0.9, 0.3, 0.2, 0.6]
+    if kind is solids.BOX:
+        return spec.worldbody.add_geom(name=name, type=_BOX, size=shape[0], pos=center,
+                                       quat=quat, rgba=rgba)
+    semi, expo = shape
+    if np.allclose(expo, 1.0):
+        return spec.worldbody.add_geom(name=name, type=_ELLIPSOID, size=semi, pos=center,
+                                       quat=quat, rgba=rgba)
+    verts, faces = surface_mesh(semi, expo, MESH_RINGS)
+    spec.add_mesh(name=name, uservert=verts.ravel(), userface=faces.astype(np.int32).ravel())
+    return spec.worldbody.add_geom(name=name, type=_MESH, meshname=name, pos=center,
+                                   quat=quat, rgba=rgba)
 
 
 def _obstacle_pose(a, b):
@@ -134,8 +185,10 @@ def scene(arm, mjcf_path, obstacles=None, link_bodies: Mapping | Sequence | None
             base pose places the model's root link.
         mjcf_path: the MuJoCo model (MJCF) of the same robot, loaded with `mujoco.MjSpec`.
         obstacles: one scene's obstacles: jaxdmp.Obstacles (O,) (masked entries get no geom),
-            a Capsule (O,), or None. Each becomes a mocap body with a sphere (a == b) or a
-            capsule geom, which `replay` and `closed_loop` move.
+            a Capsule (O,), or None. Each capsule becomes a mocap body with a sphere (a == b)
+            or a capsule geom, which `replay` and `closed_loop` move; each present box and
+            superquadric a static world geom (a box, an ellipsoid where both exponents are
+            1, else a `MESH_RINGS` surface mesh).
         link_bodies: body per library link, {link name: body name or None} or a sequence of
             L names (None: not in the model). Default: the body of the link's name.
         exclude: (body, body) name pairs whose contacts MuJoCo skips (the Gen3's base_link
@@ -172,6 +225,10 @@ def scene(arm, mjcf_path, obstacles=None, link_bodies: Mapping | Sequence | None
         mujoco.mju_mat2Quat(quat, base[:3, :3].ravel())
         root.pos, root.quat = base[:3, 3], quat
     a, b, r, mask = _obstacle_arrays(obstacles)
+    solid_world, solid_list = _solid_arrays(obstacles)
+    solid_names = [f"jaxdmp_{kind.name}_{i}" for i, (kind, _) in enumerate(solid_list)]
+    for name, (kind, fields) in zip(solid_names, solid_list):
+        _add_solid(spec, name, kind, fields)
     for k in np.flatnonzero(mask):
         centre, quat, half = _obstacle_pose(a[k], b[k])
         body = spec.worldbody.add_body(name=f"jaxdmp_obstacle_{k}", mocap=True, pos=centre,
@@ -218,7 +275,8 @@ def scene(arm, mjcf_path, obstacles=None, link_bodies: Mapping | Sequence | None
     mujoco.mj_resetData(model, data)
     return Scene(model, data, arm, names, bodies, link_geoms, model.jnt_qposadr[jid].copy(),
                  model.jnt_dofadr[jid].copy(), act, Capsule(a, b, r), mask, ogeom, omocap,
-                 dp, dr, float(distmax))
+                 dp, dr, float(distmax), solid_world,
+                 tuple(int(model.geom(n).id) for n in solid_names))
 
 
 # ------------------------------------------------------------------------------- replay
@@ -288,6 +346,7 @@ def _contacts(sc: Scene, data, present):
 def _measure(sc: Scene, model, data, mask):
     """(per-link distance (L,), links in contact (L,), contact count) at the current state."""
     present = [int(sc.obstacle_geoms[k]) for k in np.flatnonzero(sc.mask & mask)]
+    present += list(sc.solid_geoms)
     dist = np.full(len(sc.link_names), np.nan)
     for i, geoms in enumerate(sc.link_geoms):
         if geoms:
@@ -320,8 +379,9 @@ def _obstacle_steps(sc: Scene, steps: int, obstacles, obstacle_velocity, dt):
 
 
 def _library_distance(sc: Scene, q, a, b, mask):
-    """(T, L) the library's per-link distance to the nearest obstacle (capsule model)."""
-    if not np.any(mask):
+    """(T, L) the library's per-link distance to the nearest obstacle (capsule model): the
+    capsules of each step and the static solids."""
+    if not np.any(mask) and sc.solids is None:
         return np.full((len(q), len(sc.link_names)), np.inf)
     # Steps padded to a multiple of 256 and obstacles to one of 8 (masked): one compiled
     # monitor serves most replays.
@@ -331,10 +391,16 @@ def _library_distance(sc: Scene, q, a, b, mask):
         v.dtype if v.dtype == bool else dt)
     r = np.broadcast_to(np.asarray(sc.obstacles.radius), mask.shape)
     obs = Obstacles(Capsule(pad(a, (0, 0)), pad(b, (0, 0)), pad(r)), pad(np.asarray(mask)))
+    if sc.solids is not None:  # static: one block broadcast over the steps
+        obs = dataclasses.replace(obs, **{f: jax.tree.map(lambda v: np.asarray(v).astype(
+            v.dtype if v.dtype == bool else dt), getattr(sc.solids, f))
+            for kind in solids.present(sc.solids) for f in (kind.plural, kind.mask_field)})
     qp = np.pad(q, [(0, pt), (0, 0)], mode="edge").astype(dt)
     res = monitor(sc.arm, qp[:, None, :], obs,
                   config=MonitorConfig(self_collision=False, arm_arm=False))
     d = np.asarray(res.obstacle.separation.distance[:steps, 0, :], np.float64)
+    if sc.solids is not None:
+        return d
     return np.where(np.any(mask, axis=-1, keepdims=True), d, np.inf)
 
 
@@ -470,7 +536,8 @@ def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
         obstacle_velocity: (O, 3) m/s: the scene's obstacles translate, in MuJoCo and in the
             controller alike.
         add_obstacles: add the scene's obstacles to the controller for the run (removed
-            after it); False: it holds them already.
+            after it; boxes and superquadrics by its `add_box` / `add_superquadric`); False:
+            it holds them already.
         warmup: one step (which compiles the controller's step) and a reset before the run.
     """
     if not isinstance(steps, (int, np.integer)) or steps < 1:
@@ -504,12 +571,20 @@ def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
     lead = -model.actuator_biasprm[act, 2] / model.actuator_gainprm[act, 0]  # kv / kp, s
     slack = 2 * dt * np.minimum(np.asarray(sc.arm.qd_max, np.float64), 10.0)  # rad
     present = [int(sc.obstacle_geoms[k]) for k in np.flatnonzero(sc.mask)]
+    present += list(sc.solid_geoms)
     r = np.asarray(sc.obstacles.radius)
-    handles = []
+    handles, solid_handles = [], []
     if add_obstacles:
         for k in np.flatnonzero(sc.mask):
             handles.append((k, controller.add_sphere(a[0, k], r[k]) if np.array_equal(
                 a[0, k], b[0, k]) else controller.add_capsule(a[0, k], b[0, k], r[k])))
+        for kind, (c, rot, *shape) in _solid_arrays(sc.solids)[1]:
+            if kind is solids.BOX:
+                solid_handles.append((controller.remove_box, controller.add_box(
+                    c, shape[0], rotation=rot)))
+            else:
+                solid_handles.append((controller.remove_superquadric, controller.add_superquadric(
+                    c, shape[0], shape[1], rotation=rot)))
 
     def start():
         mujoco.mj_resetData(model, data)
@@ -559,6 +634,8 @@ def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
     finally:
         for _, h in handles:
             controller.remove(h)
+        for remove, h in solid_handles:
+            remove(h)
     tracking = np.max(np.abs(rec["qd"] - rec["qdot"] if mode == "velocity"
                              else rec["q"] - rec["ref"]), axis=-1)
     obs = Obstacles(Capsule(a[1:], b[1:], np.broadcast_to(r, mask[1:].shape)), mask[1:])

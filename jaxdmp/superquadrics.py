@@ -101,7 +101,7 @@ from jaxdmp import _checks
 from jaxdmp.geometry import Capsule, Separation, as_capsule
 
 __all__ = ["Superquadric", "capsule_superquadric_separation", "check_superquadric", "ellipsoid",
-           "superquadric"]
+           "superquadric", "surface_mesh"]
 
 _GOLD = float((np.sqrt(5.0) - 1.0) / 2.0)  # a Python float: never promotes float32
 _WINDOW = 4.0  # half-width of the main chart: tan(76 degrees)
@@ -206,6 +206,43 @@ def check_superquadric(sq, name: str = "superquadric") -> Superquadric:
 
 
 # ------------------------------------------------------------------ kernels (pure, jit)
+
+
+def surface_mesh(semi_axes, exponents, m: int = 20):
+    """A closed triangle mesh of a superquadric's surface in its body frame (NumPy, for views
+    and for simulators that collide meshes, e.g. `jaxdmp.mujoco`).
+
+    Barr's parametrisation on an m x 2m grid of (eta, omega) (dense on the edges of boxy
+    shapes), the poles closed by fans; every vertex lies on the surface (F = 1), so the
+    mesh's convex hull lies inside the solid (0 < e <= 2 is convex); triangles wind
+    counter-clockwise seen from outside.
+
+    Args:
+        semi_axes: (3,) m. exponents: (2,) Barr's (e1, e2). m: rings between the poles + 1.
+    Returns:
+        vertices (V, 3) float64, V = (m - 1) 2m + 2; triangles (F, 3) uint32 indices.
+    """
+    semi, expo = np.asarray(semi_axes, np.float64), np.asarray(exponents, np.float64)
+    f = lambda w, p: np.sign(w) * np.abs(w) ** p  # noqa: E731
+    eta = np.linspace(-np.pi / 2, np.pi / 2, m + 1)[1:-1]  # the rings between the poles
+    om = np.linspace(-np.pi, np.pi, 2 * m, endpoint=False)
+    et, o = np.meshgrid(eta, om, indexing="ij")
+    ring = np.stack([semi[0] * f(np.cos(et), expo[0]) * f(np.cos(o), expo[1]),
+                     semi[1] * f(np.cos(et), expo[0]) * f(np.sin(o), expo[1]),
+                     semi[2] * f(np.sin(et), expo[0])], -1).reshape(-1, 3)
+    verts = np.concatenate([ring, [[0.0, 0.0, -semi[2]], [0.0, 0.0, semi[2]]]])
+    n_r, n_o = eta.size, om.size
+    south, north = len(verts) - 2, len(verts) - 1
+    faces = []
+    for i in range(n_r - 1):
+        for j in range(n_o):
+            a, b = i * n_o + j, i * n_o + (j + 1) % n_o
+            faces += [(a, b, b + n_o), (a, b + n_o, a + n_o)]
+    for j in range(n_o):
+        faces.append((south, (j + 1) % n_o, j))
+        top = (n_r - 1) * n_o
+        faces.append((north, top + j, top + (j + 1) % n_o))
+    return verts, np.asarray(faces, np.uint32)
 
 
 def _spow(x, p):

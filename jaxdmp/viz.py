@@ -23,6 +23,8 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 
+from jaxdmp.superquadrics import surface_mesh
+
 __all__ = [
     "ARM_COLORS",
     "GOAL_COLOR",
@@ -235,32 +237,6 @@ def _draw_posed(vis, solid, path, color, opacity, mask, shape, what, geometry) -
     return names
 
 
-def _superquadric_mesh(semi, expo, m: int = 20):
-    """Vertices (V, 3) and triangles (F, 3) of a superquadric's surface in its body frame:
-    Barr's parametrisation on an m x 2m grid of (eta, omega) (dense on the edges of boxy
-    shapes), the poles closed by fans."""
-    f = lambda w, p: np.sign(w) * np.abs(w) ** p  # noqa: E731
-    eta = np.linspace(-np.pi / 2, np.pi / 2, m + 1)[1:-1]  # the rings between the poles
-    om = np.linspace(-np.pi, np.pi, 2 * m, endpoint=False)
-    et, o = np.meshgrid(eta, om, indexing="ij")
-    ring = np.stack([semi[0] * f(np.cos(et), expo[0]) * f(np.cos(o), expo[1]),
-                     semi[1] * f(np.cos(et), expo[0]) * f(np.sin(o), expo[1]),
-                     semi[2] * f(np.sin(et), expo[0])], -1).reshape(-1, 3)
-    verts = np.concatenate([ring, [[0.0, 0.0, -semi[2]], [0.0, 0.0, semi[2]]]])
-    n_r, n_o = eta.size, om.size
-    south, north = len(verts) - 2, len(verts) - 1
-    faces = []
-    for i in range(n_r - 1):
-        for j in range(n_o):
-            a, b = i * n_o + j, i * n_o + (j + 1) % n_o
-            faces += [(a, b, b + n_o), (a, b + n_o, a + n_o)]
-    for j in range(n_o):
-        faces.append((south, (j + 1) % n_o, j))
-        top = (n_r - 1) * n_o
-        faces.append((north, top + j, top + (j + 1) % n_o))
-    return verts, np.asarray(faces, np.uint32)
-
-
 def draw_superquadrics(vis, sq, path: str, color: int = 0x888888, *, opacity: float = 1.0,
                        mask=None) -> list[str]:
     """Draws superquadrics (`jaxdmp.superquadrics.Superquadric`, any batch shape) as surface
@@ -277,7 +253,7 @@ def draw_superquadrics(vis, sq, path: str, color: int = 0x888888, *, opacity: fl
     e = np.asarray(sq.exponents, np.float64).reshape(-1, 2)
 
     def mesh(i):
-        verts, faces = _superquadric_mesh(np.maximum(h[i], _TINY), np.clip(e[i], 0.01, 1.99))
+        verts, faces = surface_mesh(np.maximum(h[i], _TINY), np.clip(e[i], 0.01, 1.99))
         return mg.TriangularMeshGeometry(verts, faces)
 
     return _draw_posed(vis, sq, path, color, opacity, mask, (h, e), "superquadrics", mesh)

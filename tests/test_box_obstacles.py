@@ -181,20 +181,6 @@ def test_monitor_box_buffer_never_recompiles_within_capacity(arm):
             np.array([[0.5, 0.0, 0.2]]), np.array([[0.1, 0.1, 0.1]]))))
 
 
-def test_mujoco_scene_refuses_boxes_it_cannot_build():
-    """The MuJoCo scene has sphere and capsule geoms: a set with present boxes is an error,
-    not a scene that silently lacks them."""
-    pytest.importorskip("mujoco")
-    from jaxdmp.mujoco import _obstacle_arrays
-
-    bx = box(np.array([[0.5, 0.0, 0.2]]), np.array([[0.1, 0.1, 0.1]]))
-    with pytest.raises(ValueError, match="boxes are not MuJoCo geoms"):
-        _obstacle_arrays(jaxdmp.obstacles(no_capsules(), boxes=bx))
-    a, _, _, mask = _obstacle_arrays(jaxdmp.obstacles(no_capsules(), boxes=bx,
-                                                      box_mask=np.zeros(1, bool)))
-    assert a.shape == (1, 3) and mask.all()  # masked-out boxes: the capsules as before
-
-
 # ------------------------------------------------------------------ the closed loop
 
 

@@ -150,6 +150,126 @@ def test_moving_obstacle_distance_is_linear(arm):
     assert np.all(rep.mujoco_distance >= rep.library_distance - TOL)
 
 
+# ----------------------------------------------------------- boxes and superquadrics
+
+
+def _rotation(seed):
+    q, _ = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+@pytest.fixture(scope="module")
+def solid_world():
+    """A probe sphere (capsule slot 0), a turned box, a turned ellipsoid and a turned rounded
+    box (exponents 0.5, 0.4: a surface mesh in MuJoCo)."""
+    from jaxdmp import boxes, superquadrics
+
+    bx = boxes.box(np.array([[0.5, 0.2, 0.3]]), np.array([[0.05, 0.08, 0.1]]),
+                   _rotation(1)[None])
+    sq = superquadrics.superquadric(
+        np.array([[0.4, -0.3, 0.4], [0.2, 0.4, 0.6]]),
+        np.array([[0.06, 0.04, 0.08], [0.05, 0.07, 0.04]]),
+        np.array([[1.0, 1.0], [0.5, 0.4]]), np.stack([_rotation(2), _rotation(3)]))
+    probe = jaxdmp.sphere(np.array([[-0.4, -0.4, 0.3]]), np.array([0.05]))
+    return jaxdmp.obstacles(probe, boxes=bx, superquadrics=sq), bx, sq
+
+
+def test_solid_geoms_are_the_given_boxes_and_superquadrics(arm, solid_world):
+    """MuJoCo's distance from a probe sphere to the box and to the ellipsoid equals coal's (the
+    geoms are placed and turned as given); to the rounded box's mesh it is at least the exact
+    distance (the hull lies inside) and within 0.2 mm of it (the library's float64 solver,
+    checked against coal's convex hulls in test_superquadrics)."""
+    coal = pytest.importorskip("coal")
+    from jaxdmp.superquadrics import capsule_superquadric_separation
+
+    world, bx, sq = solid_world
+    s = jm.scene(arm, MJCF, world)
+    assert len(s.solid_geoms) == 3 and s.fk_position_error <= 1e-5
+    types = s.model.geom_type[list(s.solid_geoms)]
+    assert list(types) == [mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+                           mujoco.mjtGeom.mjGEOM_MESH]
+    m, d = s.model, mujoco.MjData(s.model)
+    req = coal.DistanceRequest()
+    req.gjk_tolerance = 1e-12
+
+    def coal_sphere(p, shape, c, rot):
+        t1, t2 = coal.Transform3s(), coal.Transform3s()
+        t1.setTranslation(p)
+        t2.setTranslation(np.asarray(c, np.float64))
+        t2.setRotation(np.asarray(rot, np.float64))
+        return coal.distance(coal.Sphere(0.05), t1, shape, t2, req, coal.DistanceResult())
+
+    rng = np.random.default_rng(4)
+    for p in rng.uniform([-0.1, -0.6, 0.0], [0.8, 0.6, 0.9], (12, 3)):
+        jm._set_obstacles(s, m, d, p[None], p[None], np.ones(1, bool))
+        mujoco.mj_forward(m, d)
+        got = [mujoco.mj_geomDistance(m, d, s.obstacle_geoms[0], g, 2.0, None)
+               for g in s.solid_geoms]
+        box_ref = coal_sphere(p, coal.Box(*(2 * np.asarray(bx.half_extents[0], np.float64))),
+                              bx.center[0], bx.rotation[0])
+        ell_ref = coal_sphere(p, coal.Ellipsoid(*np.asarray(sq.semi_axes[0], np.float64)),
+                              sq.center[0], sq.rotation[0])
+        assert got[0] == pytest.approx(box_ref, abs=1e-6)
+        assert got[1] == pytest.approx(ell_ref, abs=1e-6)
+        rounded = jax.tree.map(lambda v: v[1], sq)
+        exact = float(capsule_superquadric_separation(jaxdmp.sphere(p, 0.05), rounded).distance)
+        assert exact - 1e-7 <= got[2] <= exact + 2e-4
+
+
+def test_replay_with_solids_is_conservative_and_can_fail(arm, solid_world):
+    """A sweep of the arm through the solids: MuJoCo sees contacts (the check can fail) and,
+    at every step, its mesh distance is at least the library's (capsules against the exact
+    solids) less the fit's tolerance."""
+    world, _, _ = solid_world
+    s = jm.scene(arm, MJCF, world)
+    q0 = np.asarray(jaxdmp.scenarios.GEN3_NOMINAL, np.float64)
+    q = np.linspace(q0, q0 + np.array([1.5, 0.5, 0.0, 0.3, 0.0, 0.5, 0.0]), 60)
+    rep = jm.replay(s, q)
+    assert rep.contacts.sum() > 0 and rep.min_library_distance < 0
+    assert rep.worst_gap >= -TOL
+    assert np.all(rep.mujoco_distance >= rep.library_distance - TOL)
+
+
+def test_obstacles_split_into_mocap_capsules_and_static_solids():
+    from jaxdmp import superquadrics
+
+    sq = superquadrics.ellipsoid(np.array([[0.5, 0.0, 0.2], [0.1, 0.1, 0.1]]),
+                                 np.full((2, 3), 0.1))
+    world = jaxdmp.obstacles(jaxdmp.sphere(np.zeros((1, 3)), np.array([0.1])),
+                             superquadrics=sq, superquadric_mask=np.array([False, True]))
+    a, _, r, mask = jm._obstacle_arrays(world)
+    assert a.shape == (1, 3) and mask.all() and r[0] == 0.1
+    kept, found = jm._solid_arrays(world)
+    assert len(found) == 1 and found[0][0].name == "superquadric"
+    np.testing.assert_allclose(found[0][1][0], [0.1, 0.1, 0.1])  # the present one's centre
+    assert np.asarray(kept.superquadric_mask).tolist() == [True]
+    assert jm._solid_arrays(jaxdmp.obstacles(jaxdmp.sphere(np.zeros((1, 3)), 0.1))) == (None, [])
+
+
+def test_closed_loop_gives_the_controller_the_solids(arm, scenes):
+    """closed_loop adds the scene's box to the Controller for the run and removes it after
+    (superquadrics take the same path): a blind controller (gamma = 0, end effector only)
+    drives the arm into it, MuJoCo counts those contacts, and the controller's clearance at
+    each tick's measured q is the library's distance to the same box (the report, one tick
+    later)."""
+    from jaxdmp import boxes
+
+    sc, _ = scenes
+    q0, goal = np.asarray(sc.start[0, 0]), np.asarray(sc.goal[0, 0])
+    mid = 0.5 * (np.asarray(arm.kinematics(q0).ee_pose[:3, 3]) + goal)
+    world = jaxdmp.obstacles(None, boxes=boxes.box(
+        (mid + [0.0, 0.0, -0.12])[None], np.array([[0.06, 0.06, 0.04]]), _rotation(5)[None]))
+    s = jm.scene(arm, MJCF, world)
+    ctl = jaxdmp.Controller(arm, jaxdmp.dmp_params(dim=3, form="hoffmann"),
+                            jaxdmp.gains(gamma=0.0), capacity=8,
+                            config=jaxdmp.ControlConfig(avoidance="ee"))
+    res = jm.closed_loop(s, ctl, 60, 100.0, q0=q0, goal=goal)
+    assert res.contacts.sum() > 0 and res.first_contact is not None
+    np.testing.assert_allclose(res.clearance[1:], np.min(res.report.library_distance[:-1], -1),
+                               atol=1e-6)
+    assert not np.any(np.asarray(ctl.obstacles.box_mask))
+
+
 @pytest.fixture(scope="module")
 def loop(arm, scenes):
     if not hasattr(jaxdmp, "Controller"):

@@ -179,18 +179,6 @@ def test_monitor_superquadric_buffer_never_recompiles_within_capacity(arm):
             np.array([[0.5, 0.0, 0.2]]), np.array([[0.1, 0.1, 0.1]]))))
 
 
-def test_mujoco_scene_refuses_superquadrics_it_cannot_build():
-    pytest.importorskip("mujoco")
-    from jaxdmp.mujoco import _obstacle_arrays
-
-    sq = ellipsoid(np.array([[0.5, 0.0, 0.2]]), np.array([[0.1, 0.1, 0.1]]))
-    with pytest.raises(ValueError, match="superquadrics are not MuJoCo geoms"):
-        _obstacle_arrays(jaxdmp.obstacles(no_capsules(), superquadrics=sq))
-    a, _, _, mask = _obstacle_arrays(jaxdmp.obstacles(
-        no_capsules(), superquadrics=sq, superquadric_mask=np.zeros(1, bool)))
-    assert a.shape == (1, 3) and mask.all()
-
-
 # ------------------------------------------------------------------ the closed loop
 
 

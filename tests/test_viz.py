@@ -268,10 +268,10 @@ def test_boxes_render_in_headless_chromium(vis, tmp_path):
 def test_superquadric_mesh_lies_on_the_surface():
     """Every vertex of the drawn mesh satisfies Barr's inside-outside function F = 1, and
     the triangles index the vertices (a closed fan at each pole)."""
-    from jaxdmp.viz import _superquadric_mesh
+    from jaxdmp.superquadrics import surface_mesh
 
     for semi, e in (((0.3, 0.2, 0.1), (1.0, 1.0)), ((0.1, 0.05, 0.2), (0.3, 1.6))):
-        verts, faces = _superquadric_mesh(np.asarray(semi), np.asarray(e), 12)
+        verts, faces = surface_mesh(semi, e, 12)
         a, b, c = semi
         inner = np.abs(verts[:, 0] / a) ** (2 / e[1]) + np.abs(verts[:, 1] / b) ** (2 / e[1])
         f = inner ** (e[1] / e[0]) + np.abs(verts[:, 2] / c) ** (2 / e[0])
@@ -282,6 +282,13 @@ def test_superquadric_mesh_lies_on_the_surface():
                         axis=1)
         _, counts = np.unique(edges, axis=0, return_counts=True)
         assert np.all(counts == 2)
+        # Wound counter-clockwise from outside: the signed volume is positive.
+        v = verts[faces]
+        assert np.sum(np.linalg.det(v)) / 6.0 > 0
+    # The ellipsoid's mesh volume converges to 4/3 pi a b c from below (inscribed).
+    verts, faces = surface_mesh((0.3, 0.2, 0.1), (1.0, 1.0), 60)
+    vol = np.sum(np.linalg.det(verts[faces])) / 6.0
+    assert 0.995 * (4 / 3) * np.pi * 0.006 < vol < (4 / 3) * np.pi * 0.006
 
 
 def test_superquadrics_render_in_headless_chromium(vis, tmp_path):
