@@ -36,6 +36,7 @@ EXPERIMENTS = {
     "table1": "Table I: collision monitoring timings (benchmarks/table1.py)",
     "depth_camera": "new: a rendered depth image as voxel spheres; contacts with the true shapes",
     "table_shelf": "new: a reach across a table into a shelf, as boxes vs as covering spheres",
+    "table_shelf_mujoco": "new: the table-and-shelf reaches closed-loop through MuJoCo",
 }
 Q0 = (0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0)  # Gen3 start pose, rad: the hand forward
 DT = 0.01  # control step, s
