@@ -5,8 +5,10 @@ The cell of `experiments.table_shelf` (seven boxes, a vase and a carton) as MuJo
 Menagerie's Gen3 (Kinova's meshes, collided as convex hulls): its position servos (plus
 gravity compensation) track a `jaxdmp.Controller` at 100 Hz, fed MuJoCo's measured q and qd
 (`jaxdmp.mujoco.closed_loop`). The controller is the default one (the whole-arm safety
-layer, `jaxdmp.gains()`) holding the same boxes and superquadrics; beside it the same
-controller blind (no obstacles), so that the check can fail. The reaches are the first N of
+layer, `jaxdmp.gains()`) holding the same boxes and superquadrics, as shipped and with the
+command's change bounded (`ControlConfig(accel_max=10)`, rad/s^2, against the servos'
+chatter on a jump of the command); beside them the same controller blind (no obstacles),
+so that the check can fail. The reaches are the first N of
 table_shelf's seeded 32 (same starts and goals). Per reach: MuJoCo's arm-obstacle contacts
 at every physics step, its smallest link distance (`mj_geomDistance`), the library's
 clearance (link capsules against the exact solids) at the tick ends, and the end effector's
@@ -32,6 +34,7 @@ from jaxdmp import boxes
 MJCF = (Path(__file__).resolve().parents[2]
         / "shared/reference/kinova_gen3_official/mjcf/scene.xml")
 RATE_HZ = 1.0 / ARM_DT
+ACCEL_MAX = 10.0  # rad/s^2: the bound on the command's change the README advises for servos
 
 
 def main(argv=None) -> dict:
@@ -54,9 +57,13 @@ def main(argv=None) -> dict:
     sc = jm.scene(arm, MJCF, world)
     dmp, gains = jaxdmp.dmp_params(), jaxdmp.gains()
     runs = {}
-    for name, add in (("blind", False), ("boxes + superquadrics (7 + 2)", True)):
+    variants = (("blind", False, jaxdmp.ControlConfig()),
+                ("boxes + superquadrics (7 + 2)", True, jaxdmp.ControlConfig()),
+                ("boxes + superquadrics, accel_max 10", True,
+                 jaxdmp.ControlConfig(accel_max=ACCEL_MAX)))
+    for name, add, config in variants:
         ctl = jaxdmp.Controller(arm, dmp, gains, capacity=8, box_capacity=8,
-                                superquadric_capacity=2, dt=ARM_DT)
+                                superquadric_capacity=2, dt=ARM_DT, config=config)
         per = []
         for i in range(n):
             t0 = time.perf_counter()
@@ -89,7 +96,8 @@ def main(argv=None) -> dict:
             "setting": {"reaches": n, "of": "table_shelf's 32 (the first)", "steps": steps,
                         "rate Hz": RATE_HZ, "servos": "Menagerie's position servos, velocity "
                         "feed-forward (closed_loop servo=True), measured q and qd fed back",
-                        "controller": "Controller(ControlConfig(), jaxdmp.gains())",
+                        "controller": "Controller(ControlConfig(), jaxdmp.gains()); "
+                        f"accel_max {ACCEL_MAX} rad/s^2 where named",
                         "FK agreement m, rad": (sc.fk_position_error, sc.fk_rotation_error),
                         "MuJoCo geoms": "7 boxes, 1 ellipsoid, 1 surface mesh (the carton)"},
             "runs": runs}
@@ -99,11 +107,11 @@ def main(argv=None) -> dict:
 def plot(out, runs) -> str:
     import os
 
-    fig = figure((6.5, 3.6))
+    fig = figure((7.5, 3.6))
     ax = fig.add_subplot(1, 1, 1)
     for k, (name, run) in enumerate(runs.items()):
         d = [100 * p["min MuJoCo distance m"] for p in run["reaches"]]
-        ax.bar(np.arange(len(d)) + 0.4 * k - 0.2, d, 0.4, label=name)
+        ax.bar(np.arange(len(d)) + 0.27 * (k - 1), d, 0.27, label=name)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xlabel("reach")
     ax.set_ylabel("smallest MuJoCo link distance (cm)")
