@@ -25,7 +25,11 @@ minimum clearance. Writes tuned_vs_hand.json and tuned_vs_hand.png. `--margin M`
 `--goal-weight W` (and `--temperature T`) set `LossWeights(margin=M, goal=W, temperature=T)`
 for tuning and for every score (default: the library's `LossWeights()`, margin 3 cm, goal 1,
 temperature 5 mm); `--tag NAME` writes
-tuned_vs_hand_NAME.json / .png instead.
+tuned_vs_hand_NAME.json / .png instead. `--train-scenes`, `--validation-scenes` and `--batch`
+size the pools and the mini-batch; `--starts K` tunes from each of the K best hand-set gains
+on the training pool and keeps the run of the lowest validation loss (a multi-start: with one
+start, a training pool that ranks the hand-set gains unlike the test scenes starts tuning in
+the wrong basin).
 """
 
 from __future__ import annotations
@@ -81,15 +85,29 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--temperature", type=float, default=None,
                    help="--compare: LossWeights.temperature (soft-min and soft-hinge), m "
                         f"(default: the library's, {T.LossWeights().temperature:g})")
+    p.add_argument("--train-scenes", type=int, default=None,
+                   help="--compare: training pool per family (default 64; 16 quick)")
+    p.add_argument("--validation-scenes", type=int, default=None,
+                   help="--compare: validation set per family (default 64; 8 quick)")
+    p.add_argument("--batch", type=int, default=None,
+                   help="--compare: tuning mini-batch (default 16; 4 quick)")
+    p.add_argument("--starts", type=int, default=1,
+                   help="--compare: tune from the K best hand-set gains on the training pool "
+                        "and keep the run of the lowest validation loss (default 1)")
     p.add_argument("--tag", default=None,
                    help="--compare: write tuned_vs_hand_TAG.json / .png (default: no suffix)")
     args = p.parse_args(argv)
     if args.compare and not args.arm:
         p.error("--compare needs --arm (the per-family comparison is on the Gen3)")
-    if not args.compare and any(v is not None for v in (args.margin, args.goal_weight,
-                                                         args.temperature, args.tag)):
-        p.error("--margin, --goal-weight, --temperature and --tag are options of "
-                "--arm --compare")
+    compare_only = (args.margin, args.goal_weight, args.temperature, args.tag,
+                    args.train_scenes, args.validation_scenes, args.batch)
+    if not args.compare and (any(v is not None for v in compare_only) or args.starts != 1):
+        p.error("--margin, --goal-weight, --temperature, --tag, --train-scenes, "
+                "--validation-scenes, --batch and --starts are options of --arm --compare")
+    for name in ("train_scenes", "validation_scenes", "batch", "starts", "test_scenes"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            p.error(f"--{name.replace('_', '-')} must be at least 1, got {v}")
     if args.margin is not None and not args.margin > 0:
         p.error(f"--margin must be positive, got {args.margin}")
     if args.temperature is not None and not args.temperature > 0:
@@ -287,8 +305,11 @@ NO_OBSTACLE_SEEN = 1e3  # m: a minimum clearance above this is the no-obstacle s
 def compare_setting(args) -> dict:
     """Sizes of the comparison (full, or --quick: a smoke run)."""
     quick = args.quick
-    return dict(steps=40 if quick else 150, dt=0.01, batch=4 if quick else 16,
-                train=16 if quick else 64, validation=8 if quick else 64,
+    return dict(steps=40 if quick else 150, dt=0.01,
+                batch=args.batch or (4 if quick else 16),
+                train=args.train_scenes or (16 if quick else 64),
+                validation=args.validation_scenes or (8 if quick else 64),
+                starts=args.starts,
                 test=args.test_scenes or (16 if quick else 256),
                 iterations=args.steps or (8 if quick else 40), eval_every=2 if quick else 5,
                 patience=4, lr=3e-2, goal_tolerance=GOAL_TOLERANCE)
@@ -420,27 +441,39 @@ def compare(args) -> dict:
                 "test": S.arm_scenarios(arm, cfg["test"], seed=args.seed, split="test",
                                         family=fam)}
         _check_disjoint(sets)
-        # 1. The best hand-set gain on the training pool is where tuning starts.
+        # 1. The hand-set gains ranked by their loss on the training pool: tuning starts from
+        # the best (or the `starts` best).
         train_loss = {k: T.evaluate(g, dmp, sets["train"], steps, dt, arm=arm, config=config,
                                     weights=weights).loss for k, g in grid.items()}
-        start = min(train_loss, key=train_loss.get)
+        ranked = sorted(train_loss, key=train_loss.get)
         print(f"[{fam}] training losses: " + ", ".join(f"{k} {v:.3f}" for k, v in
                                                         train_loss.items())
-              + f"; start from {start}", flush=True)
-        # 2. Tune on mini-batches of the training pool, early stopping on validation.
+              + f"; tuning from {', '.join(ranked[:cfg['starts']])}", flush=True)
+        # 2. Tune on mini-batches of the training pool, early stopping on validation, from
+        # each of the `starts` best hand-set gains; the run of the lowest validation loss
+        # (its start included) is kept.
         t0 = time.perf_counter()
-        res = T.tune(dmp, sets["train"], steps, dt, iterations=cfg["iterations"], arm=arm,
-                     config=config, gains=grid[start], params=COMPARE_PARAMS,
-                     weights=weights, optimizer=optax.adam(cfg["lr"]),
-                     batch_size=cfg["batch"], seed=args.seed, held_out=sets["validation"],
-                     eval_every=cfg["eval_every"], patience=cfg["patience"], progress=False)
+        runs = {}
+        for name in ranked[:cfg["starts"]]:
+            r = T.tune(dmp, sets["train"], steps, dt, iterations=cfg["iterations"], arm=arm,
+                       config=config, gains=grid[name], params=COMPARE_PARAMS,
+                       weights=weights, optimizer=optax.adam(cfg["lr"]),
+                       batch_size=cfg["batch"], seed=args.seed, held_out=sets["validation"],
+                       eval_every=cfg["eval_every"], patience=cfg["patience"],
+                       progress=False)
+            val = np.asarray(r.history["held_out_loss"], float)
+            best = min(r.held_out_start["loss"], float(np.nanmin(val)) if np.isfinite(
+                val).any() else np.inf)
+            runs[name] = (r, best)
+            print(f"[{fam}] from {name}: {len(r.history['loss'])} steps (first step "
+                  f"{r.compile_s:.0f} s), stopped: {r.stopped}, best after "
+                  f"{r.best_iteration}; validation {r.held_out_start['loss']:.3f} -> "
+                  f"{best:.3f}", flush=True)
+        start = min(runs, key=lambda k: runs[k][1])
+        res = runs[start][0]
         tune_s = time.perf_counter() - t0
         hist = res.history
         val = np.asarray(hist["held_out_loss"])
-        print(f"[{fam}] tuned {len(hist['loss'])} steps in {tune_s:.0f} s (first step "
-              f"{res.compile_s:.0f} s), stopped: {res.stopped}, best after "
-              f"{res.best_iteration}; validation {res.held_out_start['loss']:.3f} -> "
-              f"{np.nanmin(val):.3f}", flush=True)
         # 3. Every gain set on the held-out test scenes only.
         t0 = time.perf_counter()
         rows = {k: _test_metrics(g, dmp, sets["test"], cfg, arm, config, weights)
@@ -449,6 +482,10 @@ def compare(args) -> dict:
         best_test = min((k for k in rows if k != "tuned"), key=lambda k: rows[k]["loss"])
         results[fam] = {
             "train_loss": train_loss, "start": start,
+            "starts": {k: {"best_validation_loss": b, "best_iteration": r.best_iteration,
+                           "stopped": r.stopped,
+                           "tuned_gains": gains_json(r.gains, GAIN_KEYS)}
+                       for k, (r, b) in runs.items()},
             "tuned_gains": gains_json(res.gains, GAIN_KEYS),
             "tuning": {"iterations_run": len(hist["loss"]), "best_iteration":
                        res.best_iteration, "stopped": res.stopped,
@@ -495,9 +532,11 @@ def compare(args) -> dict:
                                              "note": "None: the library's LossWeights() "
                                                      "default; the same weights tune and "
                                                      "score (train, validation, test)"},
-                    "selection": "tuning starts from the hand-set gain with the lowest loss "
-                                 "on the training pool; tune returns the gains of the best "
-                                 "validation loss (the start included)",
+                    "selection": f"tuning starts from each of the {cfg['starts']} hand-set "
+                                 "gains with the lowest loss on the training pool; each "
+                                 "tune returns the gains of its best validation loss (its "
+                                 "start included), and the run of the lowest validation loss "
+                                 "is kept",
                     "collision": "a scene whose minimum clearance (every link, every step) is "
                                  "below 0",
                     "goal": f"final end-effector goal error below {GOAL_TOLERANCE} m "
