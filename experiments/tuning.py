@@ -29,7 +29,9 @@ tuned_vs_hand_NAME.json / .png instead. `--train-scenes`, `--validation-scenes` 
 size the pools and the mini-batch; `--starts K` tunes from each of the K best hand-set gains
 on the training pool and keeps the run of the lowest validation loss (a multi-start: with one
 start, a training pool that ranks the hand-set gains unlike the test scenes starts tuning in
-the wrong basin).
+the wrong basin). Scenes whose contact no controller can avoid (an obstacle moving on its own
+into a link no joint moves, `benchmarks.avoidance.unavoidable`) are dropped from every set:
+their quadratic clearance penalty would rank the gains by how deep they sink there.
 """
 
 from __future__ import annotations
@@ -41,10 +43,12 @@ import os
 import sys
 import time
 
+import jax
 import numpy as np
 import optax
 
 import jaxdmp
+from benchmarks.avoidance import unavoidable
 from benchmarks.timing import commit
 from experiments._common import dump_json, figure, to_json
 from jaxdmp import metrics as M
@@ -441,6 +445,18 @@ def compare(args) -> dict:
                 "test": S.arm_scenarios(arm, cfg["test"], seed=args.seed, split="test",
                                         family=fam)}
         _check_disjoint(sets)
+        # Scenes whose contact no controller can avoid (an obstacle moving on its own into a
+        # link no joint moves: `benchmarks.avoidance.unavoidable`) are dropped from every
+        # set: no gain changes them, and their quadratic clearance penalty (a link 3 cm deep
+        # costs ~180, a typical scene ~1) outweighs the rest of a 256-scene pool, so the
+        # training pool ranked the hand-set gains by how deep they sink where none escapes.
+        dropped = {}
+        for name, (sc, info) in sets.items():
+            bad = unavoidable(jaxdmp, arm, sc, steps)
+            dropped[name] = np.flatnonzero(bad)
+            if bad.any():
+                keep = np.flatnonzero(~bad)
+                sets[name] = jax.tree.map(lambda u, keep=keep: u[keep], (sc, info))
         # 1. The hand-set gains ranked by their loss on the training pool: tuning starts from
         # the best (or the `starts` best).
         train_loss = {k: T.evaluate(g, dmp, sets["train"], steps, dt, arm=arm, config=config,
@@ -482,6 +498,7 @@ def compare(args) -> dict:
         best_test = min((k for k in rows if k != "tuned"), key=lambda k: rows[k]["loss"])
         results[fam] = {
             "train_loss": train_loss, "start": start,
+            "unavoidable_scenes_dropped": dropped,
             "starts": {k: {"best_validation_loss": b, "best_iteration": r.best_iteration,
                            "stopped": r.stopped,
                            "tuned_gains": gains_json(r.gains, GAIN_KEYS)}
@@ -537,6 +554,9 @@ def compare(args) -> dict:
                                  "tune returns the gains of its best validation loss (its "
                                  "start included), and the run of the lowest validation loss "
                                  "is kept",
+                    "unavoidable": "scenes where an obstacle moving on its own touches a link "
+                                   "no joint moves (benchmarks.avoidance.unavoidable) are "
+                                   "dropped from the training, validation and test sets",
                     "collision": "a scene whose minimum clearance (every link, every step) is "
                                  "below 0",
                     "goal": f"final end-effector goal error below {GOAL_TOLERANCE} m "
