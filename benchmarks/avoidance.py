@@ -205,7 +205,7 @@ def cost(jaxdmp, quick: bool) -> dict:
 
     from benchmarks import timing
     from benchmarks.rollouts import arm_scene
-    from jaxdmp import control, controller
+    from jaxdmp import control
     from jaxdmp.rollout import _rollout
 
     n, steps = (64, 100) if quick else (1024, 1000)
@@ -251,22 +251,15 @@ def cost(jaxdmp, quick: bool) -> dict:
     res["safe / push forward"] = res["safe s"] / res["push s"]
     res["grad / safe forward"] = res["grad s"] / res["safe s"]
 
-    # One arm, one step, jitted (16 spheres): the public one-step function's compiled
-    # step (`controller_step` less its Python argument checks; its FK unrolled for a few
-    # robots), and the rollout's step inside a scan (`control.arm_step`, its FK a loop).
+    # One arm, one step, jitted (16 spheres).
     one = jax.tree.map(lambda u: u[:1], sc)
     q = jnp.asarray(one.start)
     x0 = arm.kinematics(q).ee_pose[..., :3, 3]
     st = control.ArmState(q, jnp.zeros_like(x0), jnp.ones(x0.shape[:-1], jnp.float32))
-    cst = jaxdmp.controller_state(arm, dmp, q, goal[:1])
     for c, cfg in cfgs.items():
-        f = jax.jit(lambda s, q, cfg=cfg: controller._step(
-            arm, dmp, gains, s, q, None, goal[:1], None, one.obstacles, DT, cfg, None, None))
-        res[f"one arm step {c} us"] = 1e6 * timing.compile_and_time(f, cst, q, repeats=200)[
-            "median_s"]
         f = jax.jit(lambda s, cfg=cfg: control.arm_step(arm, dmp, gains, s, goal[:1], x0,
                                                         one.obstacles, None, DT, cfg))
-        res[f"one arm arm_step {c} us"] = 1e6 * timing.compile_and_time(f, st, repeats=200)[
+        res[f"one arm step {c} us"] = 1e6 * timing.compile_and_time(f, st, repeats=200)[
             "median_s"]
     res["met forward / push"] = res["safe / push forward"] <= GOALS["forward / push"]
     res["met grad / forward"] = res["grad / safe forward"] <= GOALS["grad / forward"]

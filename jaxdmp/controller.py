@@ -43,8 +43,6 @@ from jaxdmp.rollout import check_dmp_dimension, orientation_dmp_for
 
 __all__ = ["Command", "Controller", "ControllerState", "controller_state", "controller_step"]
 
-UNROLL_ROBOTS = 8  # a step for at most this many robots unrolls its FK loop (`_step`)
-
 
 class ControllerState(NamedTuple):
     """What the controller carries from one step to the next (a pytree).
@@ -137,16 +135,12 @@ def _state(arm, dmp: DMP, q0, goal, base, joint=False, goal_orientation=None
 
 def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_velocity,
           obs: Obstacles, dt, config: ControlConfig, base, mconfig, measured=None,
-          unroll=None, obstacle_velocity=None, odmp: DMP | None = None):
+          unroll=False, obstacle_velocity=None, odmp: DMP | None = None):
     """The step. `measured` (front only): a traced bool, qd is used where True (one compiled
     function for calls with and without qd). `unroll` (static): the FK's loop over frames
-    unrolled (`kinematics._fk`); None: where the step serves at most `UNROLL_ROBOTS` robots.
-    A few robots' step is launch-bound, and the loop ran ~35 kernels a frame (-15% a step,
-    about twice the compile time); a large batch is bound by memory traffic, where the
-    loop's boundary, materialising each frame once, is the cheaper form."""
+    unrolled (`kinematics._fk`): one robot's step is launch-bound, and the loop ran ~30
+    kernels a frame (-15% a step, about twice the compile time)."""
     dtype = q.dtype
-    if unroll is None:
-        unroll = int(np.prod(q.shape[:-1], dtype=np.int64)) <= UNROLL_ROBOTS
     comps = _controller_fk(arm, q, base, unroll) if isinstance(arm, Arm) else None
     kin = _controller_kinematics(arm, q, base, comps)  # arm_step's own: XLA computes it once
     v, omega = state.v, state.omega
@@ -314,7 +308,7 @@ def _front(arm, dmp, g, packed, state, goal, goal_velocity, obs, base, ov, *, co
     q, qd = packed[:, :dof], packed[:, dof:2 * dof]
     dt, measured = packed[0, 2 * dof], packed[0, 2 * dof + 1] > 0
     new, cmd = _step(arm, dmp, g, state, q, qd, goal, goal_velocity, obs, dt, config, base,
-                     mconfig, measured, obstacle_velocity=ov, odmp=odmp)
+                     mconfig, measured, unroll=True, obstacle_velocity=ov, odmp=odmp)
     if squeeze:
         cmd = jax.tree.map(lambda u: u[0], cmd)
     return new, cmd

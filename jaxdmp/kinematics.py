@@ -564,7 +564,17 @@ def _fk_components(chain: Chain, q, base, unroll: bool = False):
 
     # 12 outputs, not one stacked (12, ...) array: XLA:CPU emits the 12 products as
     # separate kernels either way, and the stack adds an unfused concatenate per frame.
-    _, poses = jax.lax.scan(body, root, (c, s, d, coeffs), unroll=unroll)  # [r][k] of (F, ...)
+    if unroll:
+        # Each frame's components materialised (the scan's boundary did that): without,
+        # XLA fuses the chain's prefix into every consumer (a safe step compiled in 13.8 s
+        # instead of 8.4; the push's step ran 150 us instead of 137, one Gen3, float32).
+        out, parent = [], root
+        for f in range(chain.n_frames):
+            parent = [[materialize(v) for v in row] for row in body(parent, (
+                c[f], s[f], d[f], tuple(a[f] for a in coeffs)))[0]]
+            out.append(parent)
+        return out
+    _, poses = jax.lax.scan(body, root, (c, s, d, coeffs))  # [r][k] of (F, ...)
     return [[[poses[r][k][f] for k in range(4)] for r in range(3)]
             for f in range(chain.n_frames)]
 
