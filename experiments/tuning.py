@@ -415,7 +415,7 @@ def _plot_compare(results: dict, n_test: int, path: str) -> str:
             ax.grid(True, axis="x", alpha=0.3)
             if j == 1:
                 ax.set_title(f"{fam}: {n_test} held-out test scenes "
-                             f"(orange: best hand-set on training = tuning start; red: tuned)",
+                             f"(orange: the start of the kept tuning run; red: tuned)",
                              fontsize=10)
     fig.savefig(path, dpi=110)
     return path
@@ -579,8 +579,8 @@ def compare(args) -> dict:
 
 
 def _print_family(fam: str, r: dict, grid: dict, tuned: jaxdmp.Gains) -> None:
-    print(f"\n== {fam}: held-out test scenes; tuning started from {r['start']} (best on "
-          f"training) ==")
+    print(f"\n== {fam}: held-out test scenes; tuning started from {r['start']} (the kept "
+          f"run's start) ==")
     print(f"{'gains':18s} {'gamma':>7s} {'beta':>6s} {'xi':>5s} {'d_inf':>6s} "
           f"{'train loss':>10s} {'test loss':>10s} {'collision':>9s} {'goal':>6s} "
           f"{'clear mean':>10s} {'clear min':>9s}  (clearance: over scenes with obstacles)")

@@ -537,8 +537,9 @@ def _fk_components(chain: Chain, q, base, unroll: bool = False):
     slices are contiguous. Reading them from `_fk_loop`'s (..., F, 4, 4) buffer instead cost
     a strided slice per component and the buffer's dynamic slice and update per frame (arm
     rollout forward, one device: -5-8% with the scan; its gradient unchanged). The loop
-    boundary still materialises each frame once (unrolled, XLA would recompute the prefix
-    per use). Trees use `_fk_loop` (a parent is read by index)."""
+    boundary still materialises each frame once; `unroll` writes the frames out and
+    materialises each the same way (else XLA would recompute the prefix per use). Trees use
+    `_fk_loop` (a parent is read by index)."""
     if not chain.is_serial:
         return _pose_components(_fk_loop(chain, q, base))
     dtype = q.dtype

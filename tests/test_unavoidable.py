@@ -4,8 +4,8 @@ The benchmark reports its contact rate also without these scenes, and `experimen
 --compare` drops them from every set, so the oracle is checked on hand-built Gen3 scenes:
 a sphere swept through the base (hits a link no joint moves: unavoidable), the same sphere
 swept at the height of the forearm (the joints can move the links away: avoidable), a
-sphere that touches the base but stands still (the static world: not counted), and a sweep
-that ends 2 cm short of the base (no contact at all).
+sphere standing still 1 cm from the base (zero velocity: never touches it), a sweep that
+stops 0.3 m short of the base (no contact at all), and a static world (no velocities).
 """
 
 import numpy as np
