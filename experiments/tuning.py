@@ -32,6 +32,10 @@ start, a training pool that ranks the hand-set gains unlike the test scenes star
 the wrong basin). Scenes whose contact no controller can avoid (an obstacle moving on its own
 into a link no joint moves, `benchmarks.avoidance.unavoidable`) are dropped from every set:
 their quadratic clearance penalty would rank the gains by how deep they sink there.
+`--clearance-knee K` makes that penalty linear beyond K margins of depth
+(`LossWeights.clearance_knee`), so that the few avoidable scenes where a crossing obstacle
+catches a link weigh like a few contacts, not like hundreds of clear scenes; `--lr` sets
+Adam's step on the log gains (default 0.03).
 """
 
 from __future__ import annotations
@@ -89,6 +93,12 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--temperature", type=float, default=None,
                    help="--compare: LossWeights.temperature (soft-min and soft-hinge), m "
                         f"(default: the library's, {T.LossWeights().temperature:g})")
+    p.add_argument("--clearance-knee", type=float, default=None,
+                   help="LossWeights.clearance_knee: the clearance penalty grows linearly "
+                        "beyond this many margins of depth (default: the library's, 0 = "
+                        "quadratic)")
+    p.add_argument("--lr", type=float, default=None,
+                   help="--compare: Adam's learning rate on the log gains (default 0.03)")
     p.add_argument("--train-scenes", type=int, default=None,
                    help="--compare: training pool per family (default 64; 16 quick)")
     p.add_argument("--validation-scenes", type=int, default=None,
@@ -316,14 +326,15 @@ def compare_setting(args) -> dict:
                 starts=args.starts,
                 test=args.test_scenes or (16 if quick else 256),
                 iterations=args.steps or (8 if quick else 40), eval_every=2 if quick else 5,
-                patience=4, lr=3e-2, goal_tolerance=GOAL_TOLERANCE)
+                patience=4, lr=args.lr or 3e-2, goal_tolerance=GOAL_TOLERANCE)
 
 
 def compare_weights(args) -> T.LossWeights:
     """The loss of tuning and of every score: the library's, with --margin / --goal-weight /
     --temperature."""
     over = {k: v for k, v in (("margin", args.margin), ("goal", args.goal_weight),
-                              ("temperature", args.temperature)) if v is not None}
+                              ("temperature", args.temperature),
+                              ("clearance_knee", args.clearance_knee)) if v is not None}
     return dataclasses.replace(T.LossWeights(), **over)
 
 
@@ -545,6 +556,7 @@ def compare(args) -> dict:
                     "loss_weights_options": {"margin": args.margin,
                                              "goal_weight": args.goal_weight,
                                              "temperature": args.temperature,
+                                             "clearance_knee": args.clearance_knee,
                                              "tag": args.tag,
                                              "note": "None: the library's LossWeights() "
                                                      "default; the same weights tune and "

@@ -6,8 +6,11 @@ developer to "fine tune these parameters"). Losses (`loss_terms`, per scenario, 
 
 - clearance: the soft minimum (log-sum-exp, temperature `temperature` m) of the signed
   clearance over time (and arms) against the safety `margin`:
-  (softplus_T(margin - softmin_T(clearance)) / margin)^2; every link (`Trajectory.clearance`,
-  the other arms included) or, with `ee_only`, the end-effector point alone.
+  h^2 with h = softplus_T(margin - softmin_T(clearance)) / margin, or h^2 / (1 + h / knee)
+  with `clearance_knee` (quadratic up to about `knee` margins below the margin, linear beyond:
+  a link deep in an obstacle then weighs like a few shallow contacts, not like hundreds of
+  clear scenes); every link (`Trajectory.clearance`, the other arms included) or, with
+  `ee_only`, the end-effector point alone.
 - goal: pseudo-Huber of the final goal error, sqrt(1 + (|x_T - g_T| / goal_tolerance)^2) - 1.
 - path: excess path length, (sum |x_{t+1} - x_t| - S) / max(S, 0.1 m), S = |g_T - x_0|.
 - jerk: RMS of the third finite difference of x / dt^3, over `jerk_scale` (m/s^3).
@@ -82,6 +85,8 @@ class LossWeights:
         clearance, goal, path, jerk, effort: weights of the terms (see module docstring).
         margin: safety margin of the clearance penalty, m.
         temperature: soft-min and soft-hinge temperature, m.
+        clearance_knee: hinge (in margins) beyond which the clearance penalty grows
+            linearly, h^2 / (1 + h / knee); 0 (the default): quadratic everywhere.
         goal_tolerance: goal error scale, m.
         jerk_scale: m/s^3. effort_scale: m/s^2 (point) or rad/s^2 (arm).
         ee_only: static; penalise the end effector's clearance only (the seed's controller).
@@ -94,6 +99,7 @@ class LossWeights:
     effort: float = 0.0
     margin: float = 0.03
     temperature: float = 0.005
+    clearance_knee: float = 0.0
     goal_tolerance: float = 0.02
     jerk_scale: float = 1000.0
     effort_scale: float = 20.0
@@ -161,7 +167,11 @@ def _loss_terms(tr: Trajectory, sc: Scenario, dt, w: LossWeights) -> Losses:
     flat = jnp.moveaxis(clear, 0, -1).reshape(clear.shape[1:1 + n_batch] + (-1,))
     soft_min = -temp * jax.nn.logsumexp(-flat / temp, axis=-1)
     hinge = temp * jax.nn.softplus((margin - soft_min) / temp)
-    clearance = jnp.square(hinge / margin)
+    h = hinge / margin
+    knee = jnp.asarray(w.clearance_knee, dtype)
+    # 1 / knee, 0 for no knee (where, not a division by zero: its gradient would be NaN).
+    inv_knee = jnp.where(knee > 0, 1.0 / jnp.where(knee > 0, knee, 1.0), 0.0)
+    clearance = jnp.square(h) / (1.0 + h * inv_knee)
     min_clear = jnp.min(jnp.moveaxis(clear_all, 0, -1).reshape(flat.shape), axis=-1)
 
     def per_scene(v):  # (..., [A]) -> (...): sum over the arms of a scene

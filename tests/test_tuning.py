@@ -309,6 +309,39 @@ def test_point_gradients_match_finite_differences():
     np.testing.assert_allclose(grad, fd, rtol=2e-5, atol=1e-9)
 
 
+def test_clearance_knee_against_the_hand_derived_penalty():
+    """The clearance term on trajectories of constant clearance c (temperature 1e-7 m: the
+    soft minimum and hinge are the hard ones, less temperature ln T): h = max(margin - c, 0) /
+    margin, h^2 without a knee, h^2 / (1 + h / knee) with one; its slope in c is bounded by
+    2 / margin (knee 1: a link deep in an obstacle no longer dominates), and never NaN."""
+    spec = dataclasses.replace(SPHERES, n_obstacles=(1, 2))
+    sc, _ = S.point_scenarios(6, seed=3, split="test", spec=spec, dtype=jnp.float64)
+    dmp = jaxdmp.dmp_params(dim=3, dtype=jnp.float64)
+    tr = jaxdmp.rollout(dmp, gains(dtype=jnp.float64), sc, 8, 0.01)
+    c = np.array([0.05, 0.01, 0.0, -0.02, -0.05, -1.0])  # m, one per scene
+    margin = 0.01
+
+    def term(c, knee):
+        t = tr._replace(clearance=jnp.broadcast_to(c, tr.clearance.shape))
+        w = T.LossWeights(margin=margin, temperature=1e-7, clearance_knee=knee)
+        return T.loss_terms(t, sc, 0.01, w).clearance
+
+    # The soft minimum of T equal values c is c - temperature ln T.
+    h = np.maximum(margin - (c - 1e-7 * np.log(tr.clearance.shape[0])), 0.0) / margin
+    np.testing.assert_allclose(term(jnp.asarray(c), 0.0), h**2, rtol=1e-5, atol=1e-6)
+    for knee in (1.0, 4.0):
+        np.testing.assert_allclose(term(jnp.asarray(c), knee), h**2 / (1 + h / knee),
+                                   rtol=1e-5, atol=1e-6)
+    slope = jax.jacfwd(lambda c: term(c, 1.0))(jnp.asarray(c))
+    slope = np.diag(np.asarray(slope))
+    # d/dc [h^2 / (1 + h)] = -(2h + h^2) / (1 + h)^2 / margin: hand-derived, in (-2/margin, 0]
+    np.testing.assert_allclose(slope, -(2 * h + h**2) / (1 + h) ** 2 / margin, rtol=1e-5,
+                               atol=1e-3)
+    assert np.all(np.isfinite(slope)) and np.all(slope >= -2 / margin)
+    quad = np.diag(np.asarray(jax.jacfwd(lambda c: term(c, 0.0))(jnp.asarray(c))))
+    assert np.all(np.isfinite(quad)) and quad[-1] < -2e4  # quadratic: 2 h / margin at 1 m deep
+
+
 def test_arm_gradients_match_finite_differences():
     """Whole-arm avoidance of a Gen3: one scene, 20 steps, an obstacle near the forearm and one
     near the end-effector path (repulsion and steering both act)."""
