@@ -17,7 +17,8 @@ gains and the held-out metrics of every gain set), and prints the table.
 moving_goal), on the Gen3 with the library's default controller (the whole-arm safety layer,
 `avoidance="safe"`). Per family: every gain of `HAND_GRID` is evaluated on a training pool
 (seed `--seed`, split "train"); the best of them (training loss) is the start of `tune` (gamma,
-beta, xi, d_influence by Adam on mini-batches of that pool), with early stopping on a
+beta, xi, d_influence and the DMP's K, D following critically, by Adam on mini-batches of that
+pool), with early stopping on a
 validation set (split "train", seed `--seed` + VALIDATION_SEED_OFFSET: another hash chain, no
 scene in common); then every hand-set gain and the tuned gains are scored on the held-out
 test scenes (split "test") only: loss (the tuning objective), collision rate, goal rate and
@@ -158,6 +159,15 @@ def setting(args):
 def gains_json(g: jaxdmp.Gains, keys=("gamma", "beta", "distance_decay", "repulsion",
                                         "margin")) -> dict:
     return {k: np.asarray(getattr(g, k)).tolist() for k in keys}
+
+
+def stiffer(dmp: jaxdmp.DMP, K=None) -> jaxdmp.DMP:
+    """The DMP with spring constant K and D = 2 sqrt(K) (critically damped); unchanged for
+    None."""
+    if K is None:
+        return dmp
+    dtype = np.asarray(dmp.K).dtype
+    return dataclasses.replace(dmp, K=np.asarray(K, dtype), D=np.asarray(2.0 * np.sqrt(K), dtype))
 
 
 def main(argv=None) -> dict:
@@ -308,8 +318,11 @@ HAND_GRID = {
     "xi 0.125": (dict(_SHIPPED, xi=0.125), "a quarter of the default approach speed"),
     "xi 0.25 d_inf 0.25": (dict(_SHIPPED, xi=0.25, d_influence=0.25),
                            "both cautious settings together"),
+    # The DMP's own stiffness (K, with D = 2 sqrt(K): critically damped), which tuning tunes.
+    "K 300": (dict(_SHIPPED, K=300.0), "a stiffer DMP (K 300 instead of 156), shipped gains"),
 }
-COMPARE_PARAMS = ("gamma", "beta", "xi", "d_influence")  # the safety layer's tunable gains
+# The steering gains, the dampers' two knobs and the DMP's stiffness (D follows: critical).
+COMPARE_PARAMS = ("gamma", "beta", "xi", "d_influence", "K")
 GAIN_KEYS = ("gamma", "beta", "xi", "d_safe", "d_influence")
 VALIDATION_SEED_OFFSET = 1000  # validation = split "train" of seed + this (another key chain)
 GOAL_TOLERANCE = 0.02  # m: a scene reached its goal when the final goal error is below this
@@ -443,7 +456,9 @@ def compare(args) -> dict:
     weights = compare_weights(args)
     stem = "tuned_vs_hand" + (f"_{args.tag}" if args.tag else "")
     print(f"loss weights (tuning and scoring): {dataclasses.asdict(weights)}", flush=True)
-    grid = {k: jaxdmp.gains(**v) for k, (v, _) in HAND_GRID.items()}
+    grid = {k: jaxdmp.gains(**{a: b for a, b in v.items() if a != "K"})
+            for k, (v, _) in HAND_GRID.items()}
+    dmps = {k: stiffer(dmp, v.get("K")) for k, (v, _) in HAND_GRID.items()}
     steps, dt = cfg["steps"], cfg["dt"]
     results, timing = {}, {}
     for fam in args.families:
@@ -470,8 +485,9 @@ def compare(args) -> dict:
                 sets[name] = jax.tree.map(lambda u, keep=keep: u[keep], (sc, info))
         # 1. The hand-set gains ranked by their loss on the training pool: tuning starts from
         # the best (or the `starts` best).
-        train_loss = {k: T.evaluate(g, dmp, sets["train"], steps, dt, arm=arm, config=config,
-                                    weights=weights).loss for k, g in grid.items()}
+        train_loss = {k: T.evaluate(g, dmps[k], sets["train"], steps, dt, arm=arm,
+                                    config=config, weights=weights).loss
+                      for k, g in grid.items()}
         ranked = sorted(train_loss, key=train_loss.get)
         print(f"[{fam}] training losses: " + ", ".join(f"{k} {v:.3f}" for k, v in
                                                         train_loss.items())
@@ -482,7 +498,7 @@ def compare(args) -> dict:
         t0 = time.perf_counter()
         runs = {}
         for name in ranked[:cfg["starts"]]:
-            r = T.tune(dmp, sets["train"], steps, dt, iterations=cfg["iterations"], arm=arm,
+            r = T.tune(dmps[name], sets["train"], steps, dt, iterations=cfg["iterations"], arm=arm,
                        config=config, gains=grid[name], params=COMPARE_PARAMS,
                        weights=weights, optimizer=optax.adam(cfg["lr"]),
                        batch_size=cfg["batch"], seed=args.seed, held_out=sets["validation"],
@@ -503,7 +519,8 @@ def compare(args) -> dict:
         val = np.asarray(hist["held_out_loss"])
         # 3. Every gain set on the held-out test scenes only.
         t0 = time.perf_counter()
-        rows = {k: _test_metrics(g, dmp, sets["test"], cfg, arm, config, weights)
+        dmps["tuned"] = res.dmp
+        rows = {k: _test_metrics(g, dmps[k], sets["test"], cfg, arm, config, weights)
                 for k, g in (*grid.items(), ("tuned", res.gains))}
         eval_s = time.perf_counter() - t0
         best_test = min((k for k in rows if k != "tuned"), key=lambda k: rows[k]["loss"])
@@ -512,9 +529,11 @@ def compare(args) -> dict:
             "unavoidable_scenes_dropped": dropped,
             "starts": {k: {"best_validation_loss": b, "best_iteration": r.best_iteration,
                            "stopped": r.stopped,
-                           "tuned_gains": gains_json(r.gains, GAIN_KEYS)}
+                           "tuned_gains": {**gains_json(r.gains, GAIN_KEYS),
+                                           "K": float(np.asarray(r.dmp.K))}}
                        for k, (r, b) in runs.items()},
-            "tuned_gains": gains_json(res.gains, GAIN_KEYS),
+            "tuned_gains": {**gains_json(res.gains, GAIN_KEYS),
+                            "K": float(np.asarray(res.dmp.K))},
             "tuning": {"iterations_run": len(hist["loss"]), "best_iteration":
                        res.best_iteration, "stopped": res.stopped,
                        "validation_loss_start": res.held_out_start["loss"],
@@ -541,7 +560,7 @@ def compare(args) -> dict:
         results[fam]["verdict"] = verdict
         timing[fam] = {"tune_s": tune_s, "first_step_s": res.compile_s, "test_eval_s": eval_s,
                        "total_s": time.perf_counter() - t_fam}
-        _print_family(fam, results[fam], grid, res.gains)
+        _print_family(fam, results[fam], grid, dmps)
 
     fig = _plot_compare(results, cfg["test"], os.path.join(args.out, f"{stem}.png"))
     data = {
@@ -579,7 +598,8 @@ def compare(args) -> dict:
                   "mini_batches": f"tune(seed={args.seed}) draws from the training pool",
                   "note": "the keys are split_key(seed, split, family): distinct hash chains; "
                           "the script also checks that no scene is shared"},
-        "grid": {k: {"gains": gains_json(grid[k], GAIN_KEYS), "why": why}
+        "grid": {k: {"gains": {**gains_json(grid[k], GAIN_KEYS),
+                               "K": float(np.asarray(dmps[k].K))}, "why": why}
                  for k, (_, why) in HAND_GRID.items()},
         "families": results,
         "timing_s": {**timing, "total": time.perf_counter() - started},
@@ -590,17 +610,19 @@ def compare(args) -> dict:
     return data
 
 
-def _print_family(fam: str, r: dict, grid: dict, tuned: jaxdmp.Gains) -> None:
+def _print_family(fam: str, r: dict, grid: dict, dmps: dict) -> None:
     print(f"\n== {fam}: held-out test scenes; tuning started from {r['start']} (the kept "
           f"run's start) ==")
-    print(f"{'gains':18s} {'gamma':>7s} {'beta':>6s} {'xi':>5s} {'d_inf':>6s} "
+    print(f"{'gains':18s} {'gamma':>7s} {'beta':>6s} {'xi':>5s} {'d_inf':>6s} {'K':>6s} "
           f"{'train loss':>10s} {'test loss':>10s} {'collision':>9s} {'goal':>6s} "
           f"{'clear mean':>10s} {'clear min':>9s}  (clearance: over scenes with obstacles)")
     for k, v in r["test"].items():
-        g = tuned if k == "tuned" else grid[k]
-        gv = [float(np.asarray(getattr(g, n))) for n in ("gamma", "beta", "xi", "d_influence")]
+        g = r["tuned_gains"] if k == "tuned" else {**gains_json(grid[k], GAIN_KEYS),
+                                                   "K": float(np.asarray(dmps[k].K))}
+        gv = [g[n] for n in ("gamma", "beta", "xi", "d_influence", "K")]
         tl = r["train_loss"].get(k, float("nan"))
-        print(f"{k:18s} {gv[0]:7.1f} {gv[1]:6.2f} {gv[2]:5.2f} {gv[3]:6.3f} {tl:10.3f} "
+        print(f"{k:18s} {gv[0]:7.1f} {gv[1]:6.2f} {gv[2]:5.2f} {gv[3]:6.3f} {gv[4]:6.1f} "
+              f"{tl:10.3f} "
               f"{v['loss']:10.3f} {v['collision_rate']:9.3f} {v['goal_rate']:6.3f} "
               f"{(v['min_clearance_mean_m'] or np.nan) * 100:8.2f}cm "
               f"{v['min_clearance_worst_m'] * 100:7.2f}cm")
