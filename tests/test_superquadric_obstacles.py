@@ -29,7 +29,12 @@ from tests.test_superquadrics import coal_distance as coal_ellipsoid_distance  #
 
 Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0])
 DT = 0.01
-TOL = 1e-7  # the solver against coal's GJK, float64 (tests/test_superquadrics: 3.6e-9)
+# The solver against coal's GJK, float64 (tests/test_superquadrics: 3.6e-9). Coal is the looser
+# of the two: at one q of the safety layer's reach it is 1.38e-7 below the true distance, which a
+# brute-force minimisation over the ellipsoid's surface and the segment (scipy Nelder-Mead, 27
+# starts) puts within 4e-17 of ours; which q it meets depends on XLA:CPU's vector ISA (AVX-512
+# vs AVX2 code moves the trajectory at rounding level).
+TOL = 3e-7
 
 
 def link_ellipsoid_distances(arm, q, sq: Superquadric):

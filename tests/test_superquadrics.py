@@ -175,9 +175,10 @@ def test_witnesses_and_duality_certificate(pool, name):
     gap = upper[out] - d[out]
     assert np.all(gap > -1e-12)
     # Ellipsoids and rounded shapes: certified to rounding. Boxy (e = 0.1, 0.01): the value
-    # is exact but the support point moves as |n|^(e/(2-e)): located to ~1e-3 m at e = 0.1,
-    # not at all at e = 0.01 (measured gap 0.27 m: the witness is a surface point only).
-    tol = {"ellipsoid": 1e-12, "degenerate": 1e-12, "rounded": 1e-9, "boxy": 2e-3}.get(
+    # is exact but the support point moves as |n|^(e/(2-e)): located to ~1e-3 m at e = 0.1
+    # with XLA:CPU's AVX2 code, 2.2e-2 m with its AVX-512 code (the same inputs: rounding alone
+    # moves it), and not at all at e = 0.01 (measured gap 0.27 m: a surface point only).
+    tol = {"ellipsoid": 1e-12, "degenerate": 1e-12, "rounded": 1e-9, "boxy": 5e-2}.get(
         name, np.inf)
     assert gap.max() < tol, (name, gap.max())
     if name in ("ellipsoid", "degenerate", "rounded"):
