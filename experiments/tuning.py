@@ -161,6 +161,11 @@ def gains_json(g: jaxdmp.Gains, keys=("gamma", "beta", "distance_decay", "repuls
     return {k: np.asarray(getattr(g, k)).tolist() for k in keys}
 
 
+def gains_record(g: jaxdmp.Gains, dmp: jaxdmp.DMP) -> dict:
+    """The compared gains (GAIN_KEYS) and the DMP's K, as floats."""
+    return {**gains_json(g, GAIN_KEYS), "K": float(np.asarray(dmp.K))}
+
+
 def stiffer(dmp: jaxdmp.DMP, K=None) -> jaxdmp.DMP:
     """The DMP with spring constant K and D = 2 sqrt(K) (critically damped); unchanged for
     None."""
@@ -529,11 +534,9 @@ def compare(args) -> dict:
             "unavoidable_scenes_dropped": dropped,
             "starts": {k: {"best_validation_loss": b, "best_iteration": r.best_iteration,
                            "stopped": r.stopped,
-                           "tuned_gains": {**gains_json(r.gains, GAIN_KEYS),
-                                           "K": float(np.asarray(r.dmp.K))}}
+                           "tuned_gains": gains_record(r.gains, r.dmp)}
                        for k, (r, b) in runs.items()},
-            "tuned_gains": {**gains_json(res.gains, GAIN_KEYS),
-                            "K": float(np.asarray(res.dmp.K))},
+            "tuned_gains": gains_record(res.gains, res.dmp),
             "tuning": {"iterations_run": len(hist["loss"]), "best_iteration":
                        res.best_iteration, "stopped": res.stopped,
                        "validation_loss_start": res.held_out_start["loss"],
@@ -598,8 +601,7 @@ def compare(args) -> dict:
                   "mini_batches": f"tune(seed={args.seed}) draws from the training pool",
                   "note": "the keys are split_key(seed, split, family): distinct hash chains; "
                           "the script also checks that no scene is shared"},
-        "grid": {k: {"gains": {**gains_json(grid[k], GAIN_KEYS),
-                               "K": float(np.asarray(dmps[k].K))}, "why": why}
+        "grid": {k: {"gains": gains_record(grid[k], dmps[k]), "why": why}
                  for k, (_, why) in HAND_GRID.items()},
         "families": results,
         "timing_s": {**timing, "total": time.perf_counter() - started},
@@ -617,8 +619,7 @@ def _print_family(fam: str, r: dict, grid: dict, dmps: dict) -> None:
           f"{'train loss':>10s} {'test loss':>10s} {'collision':>9s} {'goal':>6s} "
           f"{'clear mean':>10s} {'clear min':>9s}  (clearance: over scenes with obstacles)")
     for k, v in r["test"].items():
-        g = r["tuned_gains"] if k == "tuned" else {**gains_json(grid[k], GAIN_KEYS),
-                                                   "K": float(np.asarray(dmps[k].K))}
+        g = r["tuned_gains"] if k == "tuned" else gains_record(grid[k], dmps[k])
         gv = [g[n] for n in ("gamma", "beta", "xi", "d_influence", "K")]
         tl = r["train_loss"].get(k, float("nan"))
         print(f"{k:18s} {gv[0]:7.1f} {gv[1]:6.2f} {gv[2]:5.2f} {gv[3]:6.3f} {gv[4]:6.1f} "
