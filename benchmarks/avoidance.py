@@ -9,8 +9,9 @@ cells with every arm moving towards the cell's middle, and the
 scenes of experiments fig4_gamma, fig6_7_paths and fig8_10_dual (both phases). Each runs
 through `jaxdmp.rollout` with every controller (`ControlConfig(avoidance=...)`: "ee", the
 seed's end-effector-only avoidance; "push", the null-space push; "safe", the velocity-damper
-QP) and two gain sets (the defaults, `jaxdmp.gains()`; the shipped tuned gains,
-`jaxdmp/data/tuned_gains.json`), float32, dt = 0.01 s, kinematic integration.
+QP) and two gain sets (the defaults, `jaxdmp.gains()` and `dmp_params()`; the shipped gains
+and DMP stiffness, `jaxdmp.shipped`, chosen by experiments/shipped_gains.py on validation
+scenes), float32, dt = 0.01 s, kinematic integration.
 
 Per run and scene:
 - contact: any link of any arm below 0 clearance (the capsule model, the other arms' links
@@ -149,14 +150,13 @@ def scene_metrics(arm, tr, sc, steps) -> dict:
 
 def run_sets(jaxdmp, arm, sets, steps, gain_sets):
     """Rollouts of every (set, controller, gains): {(set, ctrl, gains): metrics}, timings;
-    and per set the unavoidable scenes."""
-    dmp = jaxdmp.dmp_params(dtype=np.float32)
+    and per set the unavoidable scenes. gain_sets: {name: (Gains, DMP)}."""
     out, seconds, fixed = {}, {}, {}
     for name, sc in sets:
         fixed[name] = unavoidable(jaxdmp, arm, sc, steps)
         for ctrl in CONTROLLERS:
             cfg = jaxdmp.ControlConfig(avoidance=ctrl)
-            for gname, g in gain_sets.items():
+            for gname, (g, dmp) in gain_sets.items():
                 t = time.perf_counter()
                 tr = jaxdmp.rollout(dmp, g, sc, steps, DT, arm=arm, config=cfg)
                 tr.x.block_until_ready()
@@ -328,13 +328,14 @@ def mujoco_contacts(jaxdmp, arm, quick: bool, seed: int = 2026) -> dict:
 def main(quick: bool = False, neo: int = 0, with_cost: bool = True) -> dict:
     import jaxdmp
     from benchmarks import timing
-    from jaxdmp.cli import shipped_gains
+    from jaxdmp.shipped import shipped_dmp, shipped_gains
 
     arm = jaxdmp.kinova_gen3_arm()
     steps = 250 if quick else 400
     sets = scene_sets(jaxdmp, arm, quick)
-    gain_sets = {"default": jaxdmp.gains(dtype=np.float32),
-                 "tuned": shipped_gains(dtype=np.float32)}
+    # The shipped gains come with the DMP stiffness they were chosen with.
+    gain_sets = {"default": (jaxdmp.gains(dtype=np.float32), jaxdmp.dmp_params(dtype=np.float32)),
+                 "tuned": (shipped_gains(dtype=np.float32), shipped_dmp(dtype=np.float32))}
     t0 = time.perf_counter()
     results, seconds, fixed = run_sets(jaxdmp, arm, sets, steps, gain_sets)
     neo_res = None

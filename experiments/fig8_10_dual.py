@@ -34,8 +34,8 @@ from experiments._common import (
     yaw_pose,
 )
 from jaxdmp import plots
-from jaxdmp.cli import load_tuned_gains
 from jaxdmp.control import ControlConfig
+from jaxdmp.shipped import load_tuned_gains
 
 BASE_B = yaw_pose(np.pi, [0.75, 0.15, 0.0])
 # B's start: its hand 13 cm under the middle of A's straight path (found by a rollout of B

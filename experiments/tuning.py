@@ -60,7 +60,6 @@ from jaxdmp import metrics as M
 from jaxdmp import plots
 from jaxdmp import scenarios as S
 from jaxdmp import tuning as T
-from jaxdmp.cli import load_tuned_gains
 from jaxdmp.control import ControlConfig
 
 
@@ -300,12 +299,16 @@ def main(argv=None) -> dict:
 # keep the library defaults (`jaxdmp.gains()`: xi 0.5 m/s, d_safe 0.02 m, d_influence
 # 0.15 m; repulsion / margin / distance_decay are the push's and the point's, unused by "safe").
 # d_safe is the safety specification (how close a link may come), so it is fixed, not tuned.
-_SHIPPED = {k: v for k, v in load_tuned_gains()[0].items() if k in ("gamma", "beta")}
+# The gamma / beta that jaxdmp/data/tuned_gains.json shipped when these comparisons were run
+# (tuned for the null-space push by tune_demo.py), frozen here so that the grid, and the
+# committed tuned_vs_hand results, do not change when the shipped file does.
+_SHIPPED = {"gamma": 504.98529052734375, "beta": 3.959476947784424}
 HAND_GRID = {
     "seed": (dict(gamma=jaxdmp.GAMMA_SEED), "the seed's Fig. 4 gamma = 35, beta = 20/pi"),
     "published": (dict(gamma=jaxdmp.GAMMA_PYDMP), "the published gamma = 1000, beta = 20/pi"),
-    "shipped": (dict(_SHIPPED), "gamma / beta shipped in jaxdmp/data/tuned_gains.json (the "
-                                "CLI's gains), safety-layer defaults"),
+    "shipped": (dict(_SHIPPED), "gamma / beta shipped in jaxdmp/data/tuned_gains.json until "
+                                "experiments.shipped_gains (tuned for the push), safety-layer "
+                                "defaults"),
     # gamma x beta: the seed's, two in between, the published; beta = 20/pi (a narrow
     # steering cone) and 2 (a wide one: the field acts on obstacles further off the heading).
     "g150 b6.4": (dict(gamma=150.0), "gamma between the seed's and the shipped"),
@@ -356,7 +359,7 @@ def compare_weights(args) -> T.LossWeights:
     return dataclasses.replace(T.LossWeights(), **over)
 
 
-def _check_disjoint(sets: dict) -> None:
+def check_disjoint(sets: dict) -> None:
     """No scene (start configuration and goal) of one set appears in another."""
     keys = {}
     for name, (sc, _) in sets.items():
@@ -475,7 +478,7 @@ def compare(args) -> dict:
                                               split="train", family=fam),
                 "test": S.arm_scenarios(arm, cfg["test"], seed=args.seed, split="test",
                                         family=fam)}
-        _check_disjoint(sets)
+        check_disjoint(sets)
         # Scenes whose contact no controller can avoid (an obstacle moving on its own into a
         # link no joint moves: `benchmarks.avoidance.unavoidable`) are dropped from every
         # set: no gain changes them, and their quadratic clearance penalty (a link 3 cm deep

@@ -9,6 +9,7 @@ from jaxdmp import (  # namespaces: jaxdmp.metrics.reached, ...
     orientation,
     point_clouds,
     scene_report,
+    shipped,
     superquadrics,
     volumetric,
 )
@@ -179,6 +180,7 @@ __all__ = [
     "orientation",
     "point_clouds",
     "scene_report",
+    "shipped",
     "superquadrics",
     "volumetric",
 ]

@@ -22,7 +22,9 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["EXPERIMENTS", "build_parser", "load_tuned_gains", "main", "shipped_gains"]
+from jaxdmp.shipped import load_tuned_gains, shipped_dmp, shipped_gains
+
+__all__ = ["EXPERIMENTS", "build_parser", "main"]
 
 EXPERIMENTS = {
     "fig4_gamma": "Fig. 4: the same scene with gamma = 0, 35 (seed) and 1000 (published)",
@@ -69,36 +71,6 @@ def _import_from_checkout(module: str):
     if root is not None and str(root) not in sys.path:
         sys.path.insert(0, str(root))
     return importlib.import_module(module)
-
-
-def load_tuned_gains() -> tuple[dict, str]:
-    """The gains shipped in `jaxdmp/data/tuned_gains.json`: (values dict, source text).
-
-    The file holds {"gains": {"gamma", "beta", "distance_decay", "repulsion", "margin"},
-    "source": ...}; the gains may also sit at the top level, or under "gains" -> "tuned" (the
-    tuned_gains.json that `experiments/tuning.py` writes).
-    """
-    from importlib import resources
-
-    path = resources.files("jaxdmp") / "data" / "tuned_gains.json"
-    data = json.loads(path.read_text(encoding="utf-8"))
-    values = data.get("gains", data)
-    if isinstance(values.get("tuned"), dict):  # experiments/tuning.py's tuned_gains.json
-        values = values["tuned"]
-    keys = ("gamma", "beta", "distance_decay", "repulsion", "margin", "xi", "d_safe",
-            "d_influence")
-    gains = {k: float(values[k]) for k in keys if k in values}
-    if "gamma" not in gains:
-        raise ValueError(f"{path}: no 'gamma' in the tuned gains")
-    source = data.get("source") or data.get("setting", {}).get("what", "unknown")
-    return gains, str(source)
-
-
-def shipped_gains(dtype=None):
-    """`jaxdmp.Gains` from the shipped tuned gains (see `load_tuned_gains`)."""
-    import jaxdmp
-
-    return jaxdmp.gains(**load_tuned_gains()[0], dtype=dtype)
 
 
 # ------------------------------------------------------------------------- demo
@@ -182,7 +154,7 @@ def _demo(args) -> int:
     # by the default controller: the seed's DMP + steering field at the end effector, and
     # the whole-arm safety layer (velocity dampers, jaxdmp.safety) keeping every link out.
     arm = jaxdmp.kinova_gen3_arm()
-    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    dmp = shipped_dmp(dim=3)  # the shipped gains were chosen with this DMP stiffness
     values, source = load_tuned_gains()
     gains = jaxdmp.gains(**values)
     q0, goal, caps, vel = demo_world(steps)
@@ -524,7 +496,7 @@ def _interactive(args) -> int:
     from jaxdmp.control import ControlConfig
 
     arm = jaxdmp.kinova_gen3_arm(camera=False)  # the demo's arm (see `_demo`)
-    dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
+    dmp = shipped_dmp(dim=3)
     gains = shipped_gains()
     _, _, caps, vel = demo_world(2)
     static = jaxdmp.Capsule(caps.a[:-1], caps.b[:-1], caps.radius[:-1])  # no moving sphere
