@@ -15,8 +15,14 @@ clearance at any step (scenes whose contact no controller can avoid, and scenes 
 in contact, left out); goal = every end effector within 1 cm of its goal over the last
 0.5 s; per family, the goal rate is over the scenes some candidate reaches without contact.
 
-The rule (`rank`): fewest contact scenes over all families, then the highest worst-family
-goal rate, then the highest mean goal rate, then the shortest median time to goal. Writes
+The rule (`rank`): safety first, as far as these scenes can tell candidates apart: the
+candidates whose contact scenes are not significantly more than those of the candidate with
+the fewest (paired on the same scenes, all families pooled: a one-sided exact sign test on
+the scenes where exactly one of the two touches, 5 %) come first, ordered by the highest
+worst-family goal rate, then the highest mean goal rate, then the shortest mean of the
+families' median times to goal; the others follow, fewest contacts first. (Contacts alone
+ranked first, a candidate 3 contact scenes of 856 ahead of others, none of them significant,
+would win while reaching no goal in the 4-arm cells.) Writes
 shipped_gains.json (every candidate's figures and the choice) and shipped_gains.png;
 `--write` also writes the choice to jaxdmp/data/tuned_gains.json (what
 `jaxdmp.shipped.shipped_gains()` / `shipped_dmp()`, the demo and the benchmark's "tuned"
@@ -26,6 +32,7 @@ rows load).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -48,6 +55,10 @@ from jaxdmp import scenarios as S
 FROM = os.path.join("experiments", "results", "tuning_arm", "tuned_vs_hand_knee_k.json")
 SHIP = os.path.join("jaxdmp", "data", "tuned_gains.json")
 FAMILIES = ("static", "crossing", "moving_goal", "dual-arm", "4-arm")
+RULE = ("candidates whose contact scenes are not significantly more than the fewest "
+        "candidate's (paired, pooled over families, one-sided exact sign test on the "
+        "discordant scenes, 5 %) first, by worst-family goal rate, mean goal rate, mean median "
+        "time to goal; then the others, fewest contacts first")
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -97,24 +108,40 @@ def scene_sets(arm, quick: bool) -> dict:
     return {k: v[0] for k, v in sets.items()}
 
 
-def rank(scores: dict) -> list:
-    """Candidate names, best first: fewest contact scenes (all families), highest worst-family
-    goal rate, highest mean goal rate, shortest mean of the families' median times to goal.
+def sign_test(more: int, fewer: int) -> float:
+    """One-sided exact sign test: P(X >= more) for X ~ Binomial(more + fewer, 1/2), the
+    chance that a candidate touches in `more` scenes where the reference does not (and the
+    reference in `fewer` where it does not) if both were equally safe."""
+    n = more + fewer
+    return sum(math.comb(n, k) for k in range(more, n + 1)) / 2.0 ** n
 
-    scores: {name: {family: {"contacts": int, "goal_rate": float, "time_to_goal": float}}}.
+
+def rank(scores: dict, contacts: dict, level: float = 0.05) -> list:
+    """Candidate names, best first (module docstring).
+
+    scores: {name: {family: {"goal_rate": float, "time_to_goal": float or None}}};
+    contacts: {name: (N,) bool, every judged scene of every family, the same order for all}.
     """
-    def key(name):
+    total = {n: int(np.sum(c)) for n, c in contacts.items()}
+    ref = min(total, key=total.get)
+    r = np.asarray(contacts[ref], bool)
+
+    def as_safe(name):
+        x = np.asarray(contacts[name], bool)
+        return sign_test(int(np.sum(x & ~r)), int(np.sum(r & ~x))) >= level
+
+    def goals(name):
         fams = scores[name].values()
         rates = [f["goal_rate"] for f in fams]
         times = [f["time_to_goal"] if f["time_to_goal"] is not None else np.inf for f in fams]
-        return (sum(f["contacts"] for f in fams), -min(rates), -float(np.mean(rates)),
-                float(np.mean(times)))
-    return sorted(scores, key=key)
+        return (-min(rates), -float(np.mean(rates)), float(np.mean(times)))
+    return sorted(scores, key=lambda n: (not as_safe(n), 0 if as_safe(n) else total[n],
+                                         *goals(n)))
 
 
 def score(arm, cands: dict, sets: dict, steps: int) -> dict:
     """Per candidate and family: contacts, goal rate over the reachable scenes, median time to
-    goal, minimum clearance."""
+    goal, minimum clearance; and per candidate the (N,) contacts of every judged scene."""
     base = jaxdmp.dmp_params(dim=3, dtype=np.float32)
     fixed = {fam: unavoidable(jaxdmp, arm, sc, steps) for fam, sc in sets.items()}
     raw = {}
@@ -125,6 +152,7 @@ def score(arm, cands: dict, sets: dict, steps: int) -> dict:
                                         sc, steps) for fam, sc in sets.items()}
         print(f"scored {name}", file=sys.stderr, flush=True)
     out = {name: {} for name in cands}
+    contacts = {name: [] for name in cands}
     for fam in sets:
         reachable = np.zeros(len(fixed[fam]), bool)
         for name in cands:
@@ -132,7 +160,8 @@ def score(arm, cands: dict, sets: dict, steps: int) -> dict:
             reachable |= m["reached"] & ~m["contact"]
         for name in cands:
             m = raw[name][fam]
-            judged = ~fixed[fam] & ~m["start contact"]
+            judged = ~fixed[fam] & ~m["start contact"]  # the same scenes for every candidate
+            contacts[name].append(m["contact"][judged])
             out[name][fam] = {
                 "contacts": int(m["contact"][judged].sum()), "judged": int(judged.sum()),
                 "reachable": int(reachable.sum()),
@@ -140,7 +169,7 @@ def score(arm, cands: dict, sets: dict, steps: int) -> dict:
                 "time_to_goal": float(np.nanmedian(m["time to goal"]))
                 if m["reached"].any() else None,
                 "min_clearance_m": float(np.min(m["min clearance"]))}
-    return out
+    return out, {name: np.concatenate(c) for name, c in contacts.items()}
 
 
 def _plot(scores: dict, order: list, path: str) -> str:
@@ -171,8 +200,11 @@ def main(argv=None) -> dict:
     if args.quick:  # a smoke run: the defaults, one hand-set and one tuned set
         cands = {k: v for i, (k, v) in enumerate(cands.items()) if i in (0, 1, len(cands) - 2)}
     sets = scene_sets(arm, args.quick)
-    scores = score(arm, cands, sets, steps)
-    order = rank(scores)
+    scores, contacts = score(arm, cands, sets, steps)
+    order = rank(scores, contacts)
+    fewest = min(contacts, key=lambda n: int(contacts[n].sum()))
+    tests = {n: sign_test(int(np.sum(contacts[n] & ~contacts[fewest])),
+                          int(np.sum(contacts[fewest] & ~contacts[n]))) for n in cands}
     best = order[0]
     g, K, why = cands[best]
     chosen = jaxdmp.gains(**g)
@@ -182,18 +214,21 @@ def main(argv=None) -> dict:
         "steps": steps, "dt": DT, "controller": "ControlConfig() (avoidance='safe')",
         "scenes": {f: int(np.asarray(sc.goal).shape[0]) for f, sc in sets.items()},
         "seed": VALIDATION_SEED_OFFSET, "split": "train",
-        "rule": rank.__doc__.splitlines()[0], "candidates_from": args.source},
+        "rule": RULE, "candidates_from": args.source},
         "candidates": {k: {"gains": gains_record(jaxdmp.gains(**v[0]),
                                                  stiffer(jaxdmp.dmp_params(dim=3), v[1])),
                            "why": v[2]} for k, v in cands.items()},
-        "scores": scores, "order": order, "chosen": best}
+        "scores": scores, "fewest_contacts": fewest,
+        "sign_test_p_vs_fewest": tests,
+        "contact_scenes": {n: np.flatnonzero(c).tolist() for n, c in contacts.items()},
+        "order": order, "chosen": best}
     fig = _plot(scores, order, os.path.join(args.out, "shipped_gains.png"))
     path = dump_json(os.path.join(args.out, "shipped_gains.json"), data)
     print(f"{'candidate':24s} " + " ".join(f"{f:>16s}" for f in FAMILIES))
     for n in order:
         print(f"{n:24s} " + " ".join(
             f"{scores[n][f]['goal_rate']:8.3f} ({scores[n][f]['contacts']:2d}/"
-            f"{scores[n][f]['judged']:3d})" for f in FAMILIES))
+            f"{scores[n][f]['judged']:3d})" for f in FAMILIES) + f"  p {tests[n]:.3f}")
     print(f"chosen: {best} {record}")
     if args.write:
         ship = {"source": f"experiments/shipped_gains.py at {rev[:7]}: {best} ({why}); the "

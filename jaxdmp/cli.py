@@ -35,6 +35,7 @@ EXPERIMENTS = {
     "moving_goal": "new: a jumping/moving goal and a moving obstacle, hoffmann vs simplified",
     "tuning": "new: tuned vs hand-set gains (the tuning engineer's script)",
     "tuning_convergence": "new: Gen3 tuning, raw vs clipped gradients, held-out curves",
+    "shipped_gains": "new: the shipped gains, chosen on validation scenes of five Gen3 families",
     "table1": "Table I: collision monitoring timings (benchmarks/table1.py)",
     "depth_camera": "new: a rendered depth image as voxel spheres; contacts with the true shapes",
     "table_shelf": "new: a reach across a table into a shelf, as boxes vs as covering spheres",
