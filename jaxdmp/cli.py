@@ -214,7 +214,7 @@ def _demo(args) -> int:
         "scene": "Gen3 (7 DOF, vision module), 6 static obstacles + 1 moving sphere, goal "
                  "sliding 0.14 m "
                  f"between t = {_GOAL_T[0]} and {_GOAL_T[1]} s, whole-arm safety layer",
-        "gains": values, "gains_source": source,
+        "gains": values, "gains_source": source, "dmp_K": float(np.asarray(dmp.K).ravel()[0]),
         "steps": steps, "dt_s": DT,
         "min_clearance_m": float(clear_obs.min()),
         "min_clearance_to_moving_sphere_m": float(clear_rising.min()),
@@ -314,7 +314,8 @@ def _summary_table(s: dict) -> str:
     g = s["gains"]
     rows = [
         ("scene", s["scene"]),
-        ("gains", ", ".join(f"{k} {v:g}" for k, v in g.items()) + f" ({s['gains_source'][:40]}"
+        ("gains", ", ".join(f"{k} {v:g}" for k, v in g.items())
+         + (f", DMP K {s['dmp_K']:g}" if "dmp_K" in s else "") + f" ({s['gains_source'][:40]}"
          + ("..." if len(s["gains_source"]) > 40 else "") + ")"),
         ("min clearance, links to obstacles", _fmt(s["min_clearance_m"], " m")),
         ("min clearance to the moving sphere", _fmt(s["min_clearance_to_moving_sphere_m"],
