@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks, robots
+from jaxdmp._vec import split
 from jaxdmp.geometry import Capsule, as_capsule, separation
 from jaxdmp.kinematics import (
     Chain,
@@ -366,7 +367,6 @@ def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
         kin = arm.kinematics(q, base)
         jv, jw = kin.link_jacobians[..., :3, :], kin.link_jacobians[..., 3:, :]
         origin = kin.link_poses[..., :3, 3]
-        split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
         def columns(points, links=None):
             pick = (lambda v: v) if links is None else (  # noqa: E731
                 lambda v: _take_static(v, links, -3 if v.ndim > origin.ndim else -2))

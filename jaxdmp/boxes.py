@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
+from jaxdmp._vec import guarded_rsqrt
 from jaxdmp.geometry import Capsule, Separation, as_capsule
 
 __all__ = ["Box", "box", "capsule_box_separation", "check_box"]
@@ -168,7 +169,7 @@ def _capsule_box(a, b, r, center, rotation, half):
     gap = y_local - x
     gg = jnp.sum(gap * gap, axis=-1)
     ok = (gg > eps_sq * jnp.maximum(jnp.sum(half * half, -1), 1.0)) & ~inside
-    unit = gap * jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, gg, 1.0)), 0.0)[..., None]
+    unit = gap * guarded_rsqrt(gg, ok)[..., None]
     n_local = jnp.where(ok[..., None], unit, -m)  # from the capsule towards the box
     world = lambda v: jnp.einsum("...ij,...j->...i", rotation, v)  # noqa: E731
     normal = world(n_local)

@@ -37,6 +37,7 @@ import numpy as np
 
 from jaxdmp import _checks, solids
 from jaxdmp._fusion import materialize
+from jaxdmp._vec import split, stack, tiny_length
 from jaxdmp.arm import Arm, ControlKinematics, _controller_fk, _controller_kinematics
 from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
 from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
@@ -48,7 +49,6 @@ from jaxdmp.geometry import (
     _point_axis,
     _separation_components,
     _sphere_selection,
-    _tiny_length,
 )
 from jaxdmp.kinematics import _take_static
 from jaxdmp.monitor import Obstacles
@@ -408,7 +408,6 @@ def _turn(v, accel, dt):
     gamma / beta (e.g. gamma = 1000, beta = 1, dt = 0.01 s reached inf in ~75 steps).
     v, accel (..., 3); returns (..., 3). Zero speed or zero accel: v unchanged.
     """
-    split = lambda a: tuple(a[..., i] for i in range(3))  # noqa: E731
     return jnp.stack(_turn_components(split(v), split(accel), dt), axis=-1)
 
 
@@ -427,11 +426,9 @@ def point_step(dmp: DMP, g: Gains, state: DMPState, goal, x0, obs: Obstacles, dt
     state: DMPState x, v (..., 3), s (...); goal, x0 (..., 3); obs: Obstacles (..., O).
     Returns (new DMPState, StepRecord).
     """
-    split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
     world = _components(obs, state.x.dtype)
     x, v, s, rec = _point_step_components(dmp, g, (split(state.x), split(state.v), state.s),
                                           split(goal), split(x0), world, dt, config)
-    stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
     new = DMPState(stack(x), stack(v), s)
     return new, StepRecord(new.x, new.v, None, None, stack(rec[0]), rec[1],
                            nearest_obstacle=rec[2])
@@ -469,14 +466,14 @@ def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
     outside = norm > r
     sign = jnp.where(outside, -inv, inv)
     to_surface = jnp.abs(norm - r)
-    has_a = (to_surface > _tiny_length(gg.dtype)) & (inv > 0)
+    has_a = (to_surface > tiny_length(gg.dtype)) & (inv > 0)
     ah = tuple(gap[i] * sign for i in range(3))
     for kind, prims, k_mask in blocks:
         # Each solid's closest surface point (inside: where the shortest way out leaves it).
         vec, b_dist = solids.point_closest(kind, jnp.stack(x, axis=-1), prims, k_mask)
         b_mask = jnp.broadcast_to(k_mask, b_dist.shape)
         vv = jnp.sum(vec * vec, axis=-1)
-        tiny = _tiny_length(gg.dtype)
+        tiny = tiny_length(gg.dtype)
         b_has = vv > tiny * tiny
         b_len = jnp.sqrt(jnp.where(b_has, vv, 1.0))
         b_ah = tuple(jnp.where(b_has, vec[..., i] / b_len, 0.0) for i in range(3))
@@ -625,7 +622,6 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     caps, mask = _obstacles_for_arms(obs, links, config.other_arms)
     ga = jax.tree.map(lambda v: jnp.asarray(v, dtype)[..., None], g)  # per arm of a scene
 
-    split = lambda u: tuple(u[..., i] for i in range(3))  # noqa: E731
     tau_s = jnp.broadcast_to(jnp.asarray(dmp.tau, dtype), state.s.shape)
     tau = tau_s[..., None]
     dof = state.q.shape[-1]
@@ -673,8 +669,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     # for its nearest link of another arm. One row for the nearest of both let a link
     # squeezed between an obstacle and another arm close on whichever was second (a held-out
     # dual-arm cell: the bracelet 9 mm into the other arm's wrist, the sphere alternating).
-    split = (config.avoidance == "safe" and config.other_arms and kin.radius.shape[-2] > 1)
-    if split:
+    split_rows = (config.avoidance == "safe" and config.other_arms and kin.radius.shape[-2] > 1)
+    if split_rows:
         def block(lo, hi):  # obstacles [0, n_obs), the other arms' links after them
             return jax.tree.map(lambda v: v[..., lo:hi, :] if v.ndim > mask.ndim
                                 else v[..., lo:hi], caps), mask[..., None, lo:hi]
@@ -762,7 +758,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             d_rows.append(d2)
             valid_rows.append(valid2)
             near.append((index2, normal2))
-        if split:
+        if split_rows:
             rows = jnp.concatenate(
                 [rows, 2.0 * distance_rows(arm_normal, kin.point_columns(arm_c), dof)], -2)
             d_rows.append(arm_d)
@@ -800,7 +796,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                 v_o = jnp.take_along_axis(ov, jnp.minimum(idx, n_obs - 1)[..., None], -2)
                 drift.append(jnp.where(idx < n_obs, sum(nrm[i] * v_o[..., i]
                                                         for i in range(3)), 0.0))
-            if split:  # the other arms' rows: no drift (their own QP takes their half)
+            if split_rows:  # the other arms' rows: no drift (their own QP takes their half)
                 drift.append(jnp.zeros_like(arm_d))
             for kind, k_idx, nrm in solid_rows:
                 if n_all == n_obs:

@@ -37,6 +37,7 @@ import numpy as np
 
 from jaxdmp import _checks
 from jaxdmp._fusion import materialize
+from jaxdmp._vec import dot, guarded_rsqrt, tiny_length
 
 __all__ = [
     "BETA_PYDMP",
@@ -94,21 +95,6 @@ def _angle_and_ratio(sin_phi, cos_phi, has_r, valid):
 _COPY_LIMIT = 32  # obstacle capacities up to this copy per-point values by stacking (see use)
 
 
-def _tiny(dtype) -> float:
-    """Length (metres, or dimensionless for unit vectors) below which a vector counts as zero.
-
-    Far below any physical scale, yet 1 / tiny^2 cannot overflow in gradients.
-    """
-    return 1e-10 if jnp.finfo(dtype).bits <= 32 else 1e-20
-
-
-def _dot(u, w):
-    out = u[0] * w[0]
-    for i in range(1, len(u)):
-        out = out + u[i] * w[i]
-    return out
-
-
 def _steering(x, v, obstacle_points, gamma, beta, decay, mask):
     """Kernel. x, v (..., n); obstacle_points (..., O, n); gamma, beta, decay (...);
     decay may be None (no distance weight); mask (..., O) bool or None. Returns (..., n)."""
@@ -126,11 +112,11 @@ def _steering_components(x, v, pts, gamma, beta, decay, mask, by_adds=False):
     decay (...) or scalars (decay may be None); mask (..., O) or None; `by_adds` as in
     `_steering_toward`. Returns a tuple of n arrays (...)."""
     n = len(x)
-    tiny = _tiny(jnp.result_type(x[0]))
+    tiny = tiny_length(jnp.result_type(x[0]))
     a = tuple(pts[i] - x[i][..., None] for i in range(n))
-    aa = _dot(a, a)
+    aa = dot(a, a)
     has_a = aa > tiny * tiny
-    inv_dist = jnp.where(has_a, jax.lax.rsqrt(jnp.where(has_a, aa, 1.0)), 0.0)
+    inv_dist = guarded_rsqrt(aa, has_a)
     ah = tuple(c * inv_dist for c in a)  # unit(a); phi and the direction are scale-free
     return _steering_toward(v, ah, aa * inv_dist, has_a, gamma, beta, decay, mask, by_adds)
 
@@ -153,12 +139,12 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False
     apply the term as a rotation of v (see `_bound_turn`): the term is then limited so that
     the step never turns v past the direction pointing away from the obstacles."""
     n = len(v)
-    tiny = _tiny(jnp.result_type(v[0]))
+    tiny = tiny_length(jnp.result_type(v[0]))
     tiny_sq = tiny * tiny
     vs = tuple(c[..., None] for c in v)
-    vv = _dot(vs, vs)
+    vv = dot(vs, vs)
     has_v = vv > tiny_sq
-    inv_speed = jnp.where(has_v, jax.lax.rsqrt(jnp.where(has_v, vv, 1.0)), 0.0)
+    inv_speed = guarded_rsqrt(vv, has_v)
     speed = vv * inv_speed  # |v|, exactly 0 (zero gradient) when v = 0
     u = tuple(c * inv_speed for c in vs)
     n_o = ah[0].shape[-1]
@@ -169,9 +155,9 @@ def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False
         shape = jnp.broadcast_shapes(u[0].shape[:-1], ah[0].shape[:-1])
         u = tuple(jnp.stack([jnp.broadcast_to(c[..., 0], shape)] * n_o, axis=-1) for c in u)
 
-    cos_phi = _dot(ah, u)
+    cos_phi = dot(ah, u)
     perp = tuple(ah[i] - cos_phi * u[i] for i in range(n))  # a_perp / |a|, length sin(phi)
-    rr = _dot(perp, perp)
+    rr = dot(perp, perp)
     has_r = rr > tiny_sq
     sin_phi = jnp.where(has_r, jnp.sqrt(jnp.where(has_r, rr, 1.0)), 0.0)
     phi, ratio, keep = _angle_and_ratio(sin_phi, cos_phi, has_r, has_a & has_v)
@@ -220,13 +206,13 @@ def _bound_turn(sums, weighted, u, gamma, turn):
     sums: n-tuple (...) of sum_i (perp_i + u sin_i) w_i (|perp_i| = sin_i, perp_i . u = 0);
     weighted = sum_i sin_i w_i phi_i; u the unit velocity (n-tuple of (...)); gamma,
     turn = dt / tau (...). Returns sum_i perp_i w_i, scaled where the bound is active."""
-    tiny = _tiny(jnp.result_type(sums[0]))
-    total = _dot(sums, u)  # sum_i sin_i w_i
+    tiny = tiny_length(jnp.result_type(sums[0]))
+    total = dot(sums, u)  # sum_i sin_i w_i
     sums = [sums[i] - total * u[i] for i in range(len(sums))]
     has = total > tiny
     mean = jnp.where(has, weighted / jnp.where(has, total, 1.0), 0.0)
     bound = jnp.where(gamma >= 0, jnp.pi - mean, mean)
-    ss = _dot(sums, sums)
+    ss = dot(sums, sums)
     moving = ss > tiny * tiny
     norm = jnp.where(moving, jnp.sqrt(jnp.where(moving, ss, 1.0)), 0.0)
     turned = jnp.abs(gamma) * turn * norm  # the step's total turn, rad

@@ -28,6 +28,7 @@ from jax.custom_derivatives import SymbolicZero
 
 from jaxdmp import _checks
 from jaxdmp._fusion import materialize
+from jaxdmp._vec import cross, dot, guarded_rsqrt, split, stack, tiny_length
 
 __all__ = [
     "Capsule",
@@ -193,23 +194,6 @@ def _prepare(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
 # --------------------------------------------------------------------- kernels (pure, jit)
 
 
-def _tiny_length(dtype) -> float:
-    """Length below which a segment or a separation vector counts as zero, metres.
-
-    Far below any physical scale yet large enough that 1/length cannot overflow in gradients.
-    """
-    return 1e-10 if jnp.finfo(dtype).bits <= 32 else 1e-20
-
-
-def _dot(u, v):
-    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
-
-
-def _split(x):
-    """(..., 3) -> tuple of three (...) component arrays (XLA vectorises them far better)."""
-    return x[..., 0], x[..., 1], x[..., 2]
-
-
 def _normal_equations(p1, d1, p2, d2, tiny_sq):
     """The scalars of the segment/segment problem and the clamped refit s -> (s, t).
 
@@ -218,8 +202,8 @@ def _normal_equations(p1, d1, p2, d2, tiny_sq):
     clamped and s re-solved for the clamped t.
     """
     r = tuple(p1[i] - p2[i] for i in range(3))
-    aa, ee, bb = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
-    cc, ff = _dot(d1, r), _dot(d2, r)
+    aa, ee, bb = dot(d1, d1), dot(d2, d2), dot(d1, d2)
+    cc, ff = dot(d1, r), dot(d2, r)
     deg1, deg2 = aa <= tiny_sq, ee <= tiny_sq
     inv_a = jnp.where(deg1, 0.0, 1.0 / jnp.where(deg1, 1.0, aa))
     inv_e = jnp.where(deg2, 0.0, 1.0 / jnp.where(deg2, 1.0, ee))
@@ -267,9 +251,9 @@ def _segment_params(p1, d1, p2, d2, tiny_sq):
     # parallel segments tie, and must resolve the same way in every fusion. The margin is the
     # rounding noise of |gap|^2, with gap components accurate to ~eps * coordinate magnitude.
     g_noise = 64.0 * eps * _magnitude(p1, d1, p2, d2)
-    g2_sq = _dot(g2, g2)
+    g2_sq = dot(g2, g2)
     margin = g_noise * (2.0 * jnp.sqrt(g2_sq) + g_noise)
-    clearly_better = _dot(g1, g1) < g2_sq - margin
+    clearly_better = dot(g1, g1) < g2_sq - margin
     take1 = (den > par_band) | clearly_better
     s = jnp.where(take1, s1, s2)
     t = jnp.where(take1, t1, t2)
@@ -282,14 +266,10 @@ def _segment_params(p1, d1, p2, d2, tiny_sq):
 
 def _unit_or(v, fallback, floor_sq):
     """v / |v| where |v|^2 > floor_sq, else `fallback` (3-tuples); safe under autodiff."""
-    vv = _dot(v, v)
+    vv = dot(v, v)
     ok = vv > floor_sq
-    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, vv, 1.0)), 0.0)
+    inv = guarded_rsqrt(vv, ok)
     return tuple(jnp.where(ok, v[i] * inv, fallback[i]) for i in range(3)), ok
-
-
-def _cross(u, v):
-    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
 
 
 def _perpendicular_unit(d, tiny_sq):
@@ -302,7 +282,7 @@ def _perpendicular_unit(d, tiny_sq):
     use_x = jnp.abs(d[0]) <= jnp.maximum(jnp.abs(d[1]), jnp.abs(d[2]))
     perp = (jnp.where(use_x, zero, -d[2]), jnp.where(use_x, d[2], zero),
             jnp.where(use_x, -d[1], d[0]))
-    n, _ = _unit_or(perp, (zero, zero, one), jnp.maximum((64.0 * eps) ** 2 * _dot(d, d), tiny_sq))
+    n, _ = _unit_or(perp, (zero, zero, one), jnp.maximum((64.0 * eps) ** 2 * dot(d, d), tiny_sq))
     return n
 
 
@@ -311,10 +291,10 @@ def _fallback_normal(d1, d2, tiny_sq):
     (or of d2), else +z. A cross product below its rounding floor counts as zero, so nearly
     collinear axes get the perpendicular, never a direction made of rounding noise."""
     eps = jnp.finfo(jnp.result_type(d1[0])).eps
-    aa, ee = _dot(d1, d1), _dot(d2, d2)
+    aa, ee = dot(d1, d1), dot(d2, d2)
     use1 = aa > tiny_sq  # a perpendicular of the first axis, else of the second
     d = tuple(jnp.where(use1, d1[i], d2[i]) for i in range(3))
-    n, _ = _unit_or(_cross(d1, d2), _perpendicular_unit(d, tiny_sq),
+    n, _ = _unit_or(cross(d1, d2), _perpendicular_unit(d, tiny_sq),
                     jnp.maximum((64.0 * eps) ** 2 * aa * ee, tiny_sq))
     return n
 
@@ -330,13 +310,12 @@ def _magnitude(p1, d1, p2, d2):
 
 def _separation(x: Capsule, y: Capsule) -> Separation:
     return _stacked(_separation_components(
-        _split(x.a), _split(x.b), x.radius, _split(y.a), _split(y.b), y.radius))
+        split(x.a), split(x.b), x.radius, split(y.a), split(y.b), y.radius))
 
 
 def _stacked(sep) -> Separation:
     """(distance, px, py, n) with 3-tuples of components -> Separation of (..., 3) arrays."""
     d, px, py, n = sep
-    stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
     return Separation(d, stack(px), stack(py), stack(n))
 
 
@@ -351,7 +330,7 @@ def _separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
     safety layer's self rows); off, the kernel stays one fusion (the monitor: 17 kernels
     fewer per call)."""
     dtype = jnp.result_type(p1[0])
-    tiny = _tiny_length(dtype)
+    tiny = tiny_length(dtype)
     tiny_sq = tiny * tiny
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
@@ -374,8 +353,8 @@ def _separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
     sg = jax.lax.stop_gradient
     s0, t0, n0 = sg(s), sg(t), tuple(sg(c) for c in normal)
     gap0 = tuple(p2[i] + t0 * d2[i] - p1[i] - s0 * d1[i] for i in range(3))
-    norm0 = jnp.sqrt(sg(_dot(diff, diff)))
-    axis_distance = norm0 + _dot(gap0, n0) - sg(_dot(gap0, n0))
+    norm0 = jnp.sqrt(sg(dot(diff, diff)))
+    axis_distance = norm0 + dot(gap0, n0) - sg(dot(gap0, n0))
     distance = axis_distance - r1 - r2
 
     px = tuple(p1[i] + s * d1[i] + r1 * normal[i] for i in range(3))
@@ -391,9 +370,9 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     parallel segments the value may exceed the true distance by ~eps / angle (a valid pair
     either way); the winner is then recomputed exactly by `_separation`.
     """
-    tiny_sq = _tiny_length(x.dtype) ** 2
-    p1, q1 = _split(x.a), _split(x.b)
-    p2, q2 = _split(y.a), _split(y.b)
+    tiny_sq = tiny_length(x.dtype) ** 2
+    p1, q1 = split(x.a), split(x.b)
+    p2, q2 = split(y.a), split(y.b)
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
     _, aa, ee, bb, cc, ff, fit = _normal_equations(p1, d1, p2, d2, tiny_sq)
@@ -402,20 +381,20 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     s, t = fit(jnp.where(ok, jnp.clip((bb * ff - cc * ee) / jnp.where(ok, den, 1.0), 0.0,
                                       1.0), 0.0))
     gap = tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
-    return jnp.sqrt(_dot(gap, gap)) - x.radius - y.radius
+    return jnp.sqrt(dot(gap, gap)) - x.radius - y.radius
 
 
 def _inverse_length_sq(d):
     """1 / (d.d) for axes d (3-tuple of arrays), 0 for a sphere's zero axis (t = 0)."""
-    dd = _dot(d, d)
-    deg = dd <= _tiny_length(jnp.result_type(d[0])) ** 2
+    dd = dot(d, d)
+    deg = dd <= tiny_length(jnp.result_type(d[0])) ** 2
     return jnp.where(deg, 0.0, 1.0 / jnp.where(deg, 1.0, dd))
 
 
 def _off_axis(w, d, inv_dd):
     """w = points - axis starts (3-tuples), axes d, inv_dd = 1 / (d.d) (0: a zero axis) ->
     (t in [0, 1] of the closest axis point, the offset w - t d from it to the points)."""
-    t = jnp.clip(_dot(w, d) * inv_dd, 0.0, 1.0)
+    t = jnp.clip(dot(w, d) * inv_dd, 0.0, 1.0)
     return t, tuple(w[i] - t * d[i] for i in range(3))
 
 
@@ -425,12 +404,12 @@ def _point_axis(x, a, d, inv_dd=None):
     1 / |gap| or 0 where the gap is below the tiny length), the components 3-tuples of
     (..., O). `inv_dd`, 1 / (d.d) or 0 for spheres, may be passed when the axes are fixed
     (a static world computes it once, outside the time loop)."""
-    tiny_sq = _tiny_length(jnp.result_type(x[0])) ** 2
+    tiny_sq = tiny_length(jnp.result_type(x[0])) ** 2
     w = tuple(x[i][..., None] - a[i] for i in range(3))
     t, gap = _off_axis(w, d, _inverse_length_sq(d) if inv_dd is None else inv_dd)
-    gg = _dot(gap, gap)
+    gg = dot(gap, gap)
     ok = gg > tiny_sq
-    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, gg, 1.0)), 0.0)
+    inv = guarded_rsqrt(gg, ok)
     return tuple(a[i] + t * d[i] for i in range(3)), gap, gg, inv
 
 
@@ -562,17 +541,17 @@ def _sphere_primal(p1, q1, r1, c, r2):
     """The sphere separation's values and what its tangent map reads (see
     `_sphere_separation_components`)."""
     dtype = jnp.result_type(p1[0])
-    tiny_sq = _tiny_length(dtype) ** 2
+    tiny_sq = tiny_length(dtype) ** 2
     eps = jnp.finfo(dtype).eps
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     w = tuple(c[i] - p1[i] for i in range(3))
     inv_dd = _inverse_length_sq(d1)
     s, diff = _off_axis(w, d1, inv_dd)  # diff: axis point of x -> centre
-    vv = _dot(diff, diff)
+    vv = dot(diff, diff)
     floor_sq = jnp.maximum((64.0 * eps * (_max_abs(p1) + _max_abs(c) + _max_abs(d1))) ** 2,
                            tiny_sq)
     big = vv > floor_sq
-    inv = jnp.where(big, jax.lax.rsqrt(jnp.where(big, vv, 1.0)), 0.0)
+    inv = guarded_rsqrt(vv, big)
     ok = inv > 0.0  # = big; its consumers read the rsqrt's kernel, not the floor again
     fallback = lambda d: _perpendicular_unit(d, tiny_sq)  # noqa: E731
     fb = fallback(d1)
@@ -611,14 +590,14 @@ def _sphere_separation_jvp(primals, tangents):
     keep = lambda v: materialize(v, like=s)  # noqa: E731
     dd1 = tuple(dq1[i] - dp1[i] for i in range(3))
     dw = tuple(dc[i] - dp1[i] for i in range(3))
-    ds = keep(jnp.where(inner, (_dot(dw, d1) + _dot(w, dd1) - 2.0 * s * _dot(d1, dd1))
+    ds = keep(jnp.where(inner, (dot(dw, d1) + dot(w, dd1) - 2.0 * s * dot(d1, dd1))
                         * inv_dd, 0.0))
     da = tuple(keep(dp1[i] + s * dd1[i] + ds * d1[i]) for i in range(3))
     ddiff = tuple(dc[i] - da[i] for i in range(3))
-    proj = _dot(n, ddiff)
+    proj = dot(n, ddiff)
     _, dfb = jax.jvp(fallback, (d1,), (dd1,))
     dn = tuple(keep(jnp.where(ok, (ddiff[i] - n[i] * proj) * inv, dfb[i])) for i in range(3))
-    ddist = proj + ds * _dot(n, d1)
+    ddist = proj + ds * dot(n, d1)
     dpx = [da[i] + r1 * dn[i] for i in range(3)]
     dpy = [dc[i] - r2 * dn[i] for i in range(3)]
     if not isinstance(dr1, SymbolicZero):
@@ -638,16 +617,16 @@ def _sphere_selection(x: Capsule, y: Capsule, mask):
     sphere of y (values only: x is not differentiated), whether one exists, and the
     winners' centres and radii (3-tuple + 1 of (..., N), differentiable in y)."""
     sg = jax.lax.stop_gradient
-    p = tuple(v[..., :, None] for v in _split(x.a))  # (..., N, 1)
+    p = tuple(v[..., :, None] for v in split(x.a))  # (..., N, 1)
     d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
-    c = tuple(v[..., None, :] for v in _split(y.a))  # (..., 1, M)
+    c = tuple(v[..., None, :] for v in split(y.a))  # (..., 1, M)
     _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, _inverse_length_sq(d))
     # x's radius is the same for every candidate of a row: left out of the comparison.
-    d_all = sg(jnp.sqrt(_dot(g, g)) - y.radius[..., None, :])
+    d_all = sg(jnp.sqrt(dot(g, g)) - y.radius[..., None, :])
     if mask is not None:
         d_all = jnp.where(mask, d_all, jnp.inf)
     rows = tuple(jnp.broadcast_to(v[..., None, :], d_all.shape)
-                 for v in (*_split(y.a), y.radius))
+                 for v in (*split(y.a), y.radius))
     index, d_min, win = _argmin_last(d_all, rows)  # (..., N)
     # Each read by several kernels: computed once (forward -10% with the two below).
     valid = jnp.isfinite(materialize(d_min))
@@ -661,7 +640,7 @@ def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None, selection=None)
     selection), and their exact separations by `_sphere_separation_components`.
     `selection`: `_sphere_selection(x, y, mask)`, when the caller has it."""
     index, valid, win = _sphere_selection(x, y, mask) if selection is None else selection
-    p1, q1 = (_split(x.a), _split(x.b)) if x_parts is None else x_parts
+    p1, q1 = (split(x.a), split(x.b)) if x_parts is None else x_parts
     shape = jnp.broadcast_shapes(x.radius.shape, index.shape)
     p1, q1 = (tuple(jnp.broadcast_to(v, shape) for v in e) for e in (p1, q1))
     dist, px, py, n = _sphere_separation_components(p1, q1, x.radius, win[:3], win[3])
@@ -688,7 +667,7 @@ def _scaled_separation(x: Capsule, y: Capsule) -> Separation:
     coordinate or radius into [1, 2) before the kernel squares anything, and scaled back.
     Without it, float32 gaps beyond ~1e19 m overflowed |gap|^2 (distance inf, a fallback
     normal)."""
-    parts = (*_split(x.a), *_split(x.b), x.radius, *_split(y.a), *_split(y.b), y.radius)
+    parts = (*split(x.a), *split(x.b), x.radius, *split(y.a), *split(y.b), y.radius)
     big = jnp.abs(parts[0])
     for v in parts[1:]:
         big = jnp.maximum(big, jnp.abs(v))

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks, solids
+from jaxdmp._vec import stack
 from jaxdmp.arm import ArmKinematics
 from jaxdmp.boxes import Box
 from jaxdmp.geometry import (
@@ -361,7 +362,6 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
         prims, kmask = solids.block(obs, kind, dtype, arm_axis=True)
         ki, kv, (kd, kpx, kpy, kn) = solids.nearest(kind, mon, prims, kmask[..., None, :])
         take = kd < near.separation.distance
-        stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
         sep = near.separation
         near = Nearest(
             jnp.where(take, ki + solids.offset(obs, kind), near.index).astype(near.index.dtype),

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks, solids
+from jaxdmp._vec import split, stack
 from jaxdmp.arm import Arm
 from jaxdmp.control import (
     ArmState,
@@ -29,7 +30,7 @@ from jaxdmp.control import (
     arm_step,
 )
 from jaxdmp.dmp import DMP, _as_dmp, check_stable
-from jaxdmp.geometry import Capsule, _split
+from jaxdmp.geometry import Capsule
 from jaxdmp.monitor import Obstacles, _check_arm_inputs, _check_obstacles, _nonempty
 from jaxdmp.orientation import _from_matrix as _quaternion_from_matrix
 
@@ -229,7 +230,7 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
         else:
             world = _moved(obs, sc.obstacle_velocity, t)
             ov = sc.obstacle_velocity
-        if split:
+        if remat_split:
             step = jax.checkpoint(lambda st, gl, wd, pre, ov: arm_step(
                 arm, dmp, g, st, gl, x0, wd, sc.base, dt, config, pre, ov,
                 orientation=orientation, odmp=odmp), prevent_cse=False)
@@ -243,8 +244,8 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
     # With remat, the FK and the nearest-sphere selection stay outside the recomputed part
     # of the step: its inputs (saved per step) carry their results, so the backward pass
     # recomputes neither (the FK's own derivative rule keeps what it needs; gradient -5%).
-    split = config.remat and isinstance(arm, Arm)
-    if config.remat and not split:
+    remat_split = config.remat and isinstance(arm, Arm)
+    if config.remat and not remat_split:
         # prevent_cse=False: safe inside scan (JAX docs), and it keeps the forward pass free
         # of the optimisation barriers that made it 1.5x slower.
         body = jax.checkpoint(body, prevent_cse=False)
@@ -259,21 +260,21 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
     (..., 3)-shaped element-wise work several times slower; outputs are stacked once."""
     dtype = sc.goal.dtype
     lead = jnp.broadcast_shapes(sc.start.shape[:-1], sc.goal.shape[:-1], jnp.shape(dmp.tau))
-    split = lambda v: tuple(jnp.broadcast_to(v, (*lead, 3))[..., i] for i in range(3))  # noqa: E731
-    x0 = split(sc.start)
+    split_lead = lambda v: tuple(jnp.broadcast_to(v, (*lead, 3))[..., i] for i in range(3))  # noqa: E731
+    x0 = split_lead(sc.start)
     zeros = tuple(jnp.zeros(lead, dtype) for _ in range(3))
     init = (x0, zeros, _phase0(dmp, dtype))
-    goal0 = split(sc.goal if xs["goal"] is None else xs["goal"][0])
+    goal0 = split_lead(sc.goal if xs["goal"] is None else xs["goal"][0])
     world0 = _components(obs, dtype)  # static: computed once, outside the loop
-    vel = None if sc.obstacle_velocity is None else _split(sc.obstacle_velocity)
-    gvel = split(sc.goal_velocity)
-    goal_c = split(sc.goal)
+    vel = None if sc.obstacle_velocity is None else split(sc.obstacle_velocity)
+    gvel = split_lead(sc.goal_velocity)
+    goal_c = split_lead(sc.goal)
 
     def body(carry, inp):
         state, g_f = _truncated(carry, inp["cut"])
         t = inp["t"]
         goal = (tuple(goal_c[i] + t * gvel[i] for i in range(3)) if inp["goal"] is None
-                else split(inp["goal"]))
+                else split_lead(inp["goal"]))
         goal = tuple(keep * g_f[i] + (1.0 - keep) * goal[i] for i in range(3))
         if inp["obs"] is not None:
             world = _components(inp["obs"], dtype)
@@ -291,7 +292,6 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
         # of the optimisation barriers that made it 1.5x slower.
         body = jax.checkpoint(body, prevent_cse=False)
     _, (x, v, field, clear, goals, near) = jax.lax.scan(body, (init, goal0), xs, length=steps)
-    stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
     return Trajectory(stack(x), stack(v), None, None, stack(field), clear, stack(goals),
                       nearest_obstacle=near)
 

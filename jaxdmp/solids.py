@@ -27,6 +27,7 @@ import numpy as np
 
 from jaxdmp import boxes as _boxes
 from jaxdmp import superquadrics as _sq
+from jaxdmp._vec import split
 from jaxdmp.geometry import NO_CONTACT, Capsule, _argmin_last
 
 __all__: list[str] = []  # internal: the kernels' shared entry points, no validation
@@ -227,7 +228,6 @@ def nearest(kind: SolidKind, x: Capsule, prims, mask, x_parts=None, d_all=None):
         xa, xb = (jnp.broadcast_to(jnp.stack(e, axis=-1), (*lead, 3)) for e in x_parts)
     sep = kind.separation(xa, xb, jnp.broadcast_to(x.radius, lead), *kind.fields(win))
     d = jnp.where(valid, sep.distance, jnp.asarray(NO_CONTACT, dtype))
-    split = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
     return index, valid, (d, split(sep.point_x), split(sep.point_y), split(sep.normal))
 
 

@@ -98,6 +98,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
+from jaxdmp._vec import dot, split
 from jaxdmp.geometry import Capsule, Separation, as_capsule
 
 __all__ = ["Superquadric", "capsule_superquadric_separation", "check_superquadric", "ellipsoid",
@@ -297,12 +298,8 @@ def _golden(f, lo, hi, iterations):
     return jnp.where(first, x1, x2), jnp.where(first, f1, f2), jnp.where(first, a1, a2)
 
 
-def _dot3(u, v):
-    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
-
-
 def _unit3(v, fallback):
-    vv = _dot3(v, v)
+    vv = dot(v, v)
     ok = vv > 1e-200 if v[0].dtype == jnp.float64 else vv > 1e-30
     # 1 / sqrt, not rsqrt: XLA:CPU's float64 rsqrt is accurate to ~1e-8 only.
     inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, vv, 1.0)), 0.0)
@@ -316,9 +313,9 @@ def _chart_basis(n0, d):
     use_x = jnp.abs(n0[0]) <= jnp.maximum(jnp.abs(n0[1]), jnp.abs(n0[2]))
     perp = _unit3((jnp.where(use_x, zero, -n0[2]), jnp.where(use_x, n0[2], zero),
                    jnp.where(use_x, -n0[1], n0[0])), (zero, zero, one))
-    dn = _dot3(d, n0)
+    dn = dot(d, n0)
     dt = tuple(d[i] - dn * n0[i] for i in range(3))
-    big = _dot3(dt, dt) > (1e-12 * _dot3(d, d))
+    big = dot(dt, dt) > (1e-12 * dot(d, d))
     t1 = _unit3(tuple(jnp.where(big, dt[i], perp[i]) for i in range(3)), perp)
     t2 = (n0[1] * t1[2] - n0[2] * t1[1], n0[2] * t1[0] - n0[0] * t1[2],
           n0[0] * t1[1] - n0[1] * t1[0])
@@ -332,7 +329,7 @@ def _solve(pa, pb, semi, p_out, p_in, q_out, q_in, iterations):
 
     def gap(n):  # G(n) for an unnormalised n (3-tuple of arrays broadcasting with the batch)
         h, _ = _nested(*n, sx, sy, sz, p_out, p_in)
-        return jnp.minimum(_dot3(n, pa), _dot3(n, pb)) - h
+        return jnp.minimum(dot(n, pa), dot(n, pb)) - h
 
     # 1. Seeds (..., K): cube directions, the same scaled by 1/semi-axes, gauge normals.
     cube = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
@@ -349,7 +346,7 @@ def _solve(pa, pb, semi, p_out, p_in, q_out, q_in, iterations):
     one = jnp.ones_like(seeds[0])
     seeds = _unit3(seeds, (0.0 * one, 0.0 * one, one))
     expand = lambda v: tuple(x[..., None] for x in v)  # noqa: E731
-    sv = jnp.minimum(_dot3(seeds, expand(pa)), _dot3(seeds, expand(pb))) \
+    sv = jnp.minimum(dot(seeds, expand(pa)), dot(seeds, expand(pb))) \
         - _nested(*seeds, *(s[..., None] for s in semi), p_out[..., None], p_in[..., None])[0]
     k = jnp.argmax(sv, axis=-1)[..., None]
     n0 = tuple(jnp.take_along_axis(s, k, axis=-1)[..., 0] for s in seeds)
@@ -365,7 +362,7 @@ def _solve(pa, pb, semi, p_out, p_in, q_out, q_in, iterations):
         def value(u, v):
             n = point(u, v)
             f = gap(n)
-            f_unit = f / jnp.sqrt(_dot3(n, n))  # |n| >= 1 on the chart
+            f_unit = f / jnp.sqrt(dot(n, n))  # |n| >= 1 on the chart
             return jnp.where(normalized | (f > 0), f_unit, f)
 
         def outer(u):
@@ -428,22 +425,22 @@ def _implicit_direction(n, pa, pb, semi, p_out, p_in, end):
         m = chart(u, v)
         p = tuple(jnp.where(end == 1, pb[i], pa[i]) for i in range(3))
         h, _ = _nested(*m, *semi, p_out, p_in)
-        return (_dot3(m, p) - h) / jnp.sqrt(_dot3(m, m))
+        return (dot(m, p) - h) / jnp.sqrt(dot(m, m))
 
-    td = _dot3(t1, d)
-    td_ok = jnp.abs(td) > 1e-12 * jnp.sqrt(_dot3(d, d)) + 1e-300
+    td = dot(t1, d)
+    td_ok = jnp.abs(td) > 1e-12 * jnp.sqrt(dot(d, d)) + 1e-300
 
     def kink_u(v, args):  # u keeping the chart point on the kink n.d = 0 (d of args)
         pa, pb = args[0], args[1]
         dd = tuple(pb[i] - pa[i] for i in range(3))
-        den = jnp.where(td_ok, _dot3(t1, dd), 1.0)
-        return -(_dot3(n, dd) + v * _dot3(t2, dd)) / den
+        den = jnp.where(td_ok, dot(t1, dd), 1.0)
+        return -(dot(n, dd) + v * dot(t2, dd)) / den
 
     def f_kink(v, args):
         pa, _, semi, p_out, p_in = args
         m = chart(kink_u(v, args), v)
         h, _ = _nested(*m, *semi, p_out, p_in)
-        return (_dot3(m, pa) - h) / jnp.sqrt(_dot3(m, m))
+        return (dot(m, pa) - h) / jnp.sqrt(dot(m, m))
 
     # 2-D step (an end point).
     gu = _d1(lambda u: f_end(u, zero, live), zero)
@@ -487,26 +484,25 @@ def _kernel(a, b, r, center, rotation, semi, expo, iterations):
     rt = jnp.swapaxes(rotation, -1, -2)
     pa = jnp.einsum("...ij,...j->...i", rt, a - center)  # the segment in the body frame
     pb = jnp.einsum("...ij,...j->...i", rt, b - center)
-    split = lambda v: (v[..., 0], v[..., 1], v[..., 2])  # noqa: E731
     n = _solve(split(sg(pa)), split(sg(pb)), split(sg(semi)), sg(p_out), sg(p_in), sg(q_out),
                sg(q_in), iterations)
     n = tuple(sg(c) for c in n)
     semi_c = split(semi)
     h, y = _nested(*n, *semi_c, p_out, p_in)  # support value and point at the stopped n
     pa_c, pb_c = split(pa), split(pb)
-    gap_a, gap_b = _dot3(n, pa_c), _dot3(n, pb_c)
+    gap_a, gap_b = dot(n, pa_c), dot(n, pb_c)
     value = jnp.minimum(gap_a, gap_b) - h  # the lower bound G(n*): the reported value
     # t*: the axis point of the optimum, x* = y* + G n* projected on the segment; where n* is
     # clearly not perpendicular to the segment, the lower end.
     d = tuple(pb_c[i] - pa_c[i] for i in range(3))
-    dd = _dot3(d, d)
+    dd = dot(d, d)
     tiny = float(np.finfo(np.dtype(dtype)).tiny) ** 0.5
     nd = gap_b - gap_a
     tol = 1e-7 * jnp.sqrt(dd)
     long = dd > tiny
     end = sg(jnp.where(long, jnp.where(nd > tol, 0, jnp.where(nd < -tol, 1, -1)), 0))
     x_guess = tuple(y[i] + value * n[i] - pa_c[i] for i in range(3))
-    t_proj = jnp.clip(_dot3(x_guess, d) / jnp.where(long, dd, 1.0), 0.0, 1.0)
+    t_proj = jnp.clip(dot(x_guess, d) / jnp.where(long, dd, 1.0), 0.0, 1.0)
     t_star = sg(jnp.where(end < 0, t_proj, end.astype(dtype)))
     # The distance: Danskin's derivative (n*, t* stopped; exact at a unique maximiser).
     g_t = gap_a + t_star * nd - h  # = value at the optimum, with the derivative split by t*
@@ -517,7 +513,7 @@ def _kernel(a, b, r, center, rotation, semi, expo, iterations):
     n_live = _implicit_direction(n, split(pa), split(pb), semi_c, p_out, p_in, end)
     _, y_live = _nested(*n_live, *semi_c, p_out, p_in)
     x_live = tuple(y_live[i] + axis_distance * n_live[i] - pa_c[i] for i in range(3))
-    t_live = jnp.where(end < 0, jnp.clip(_dot3(x_live, d) / jnp.where(long, dd, 1.0), 0.0,
+    t_live = jnp.where(end < 0, jnp.clip(dot(x_live, d) / jnp.where(long, dd, 1.0), 0.0,
                                          1.0), t_star)
     n_world = jnp.einsum("...ij,...j->...i", rotation, jnp.stack(n_live, axis=-1))
     normal = -n_world  # from the capsule towards the superquadric

@@ -648,7 +648,8 @@ def test_perpendicular_unit_against_numpy():
     """`_perpendicular_unit(d)` (the fallback normal of a point on an axis) against NumPy:
     d x e_x normalised where |d0| <= max(|d1|, |d2|), else d x e_y; +z for zero and tiny
     axes (below the rounding floor); derivatives by finite differences where it is smooth."""
-    from jaxdmp.geometry import _perpendicular_unit, _tiny_length
+    from jaxdmp._vec import tiny_length
+    from jaxdmp.geometry import _perpendicular_unit
 
     rng = np.random.default_rng(12)
     d = rng.normal(size=(3, 400)) * rng.choice([1.0, 1e-4], size=(1, 400))
@@ -656,7 +657,7 @@ def test_perpendicular_unit_against_numpy():
     d[:, 10:20] *= 1e-22  # below the tiny length
     d[1:, 20:30] = 0.0  # along x: crossed with e_y
     d[0, 30:40] = d[1, 30:40]  # |d0| = |d1|: crossed with e_x
-    tiny = _tiny_length(jnp.float64) ** 2
+    tiny = tiny_length(jnp.float64) ** 2
     got = np.asarray(_perpendicular_unit(tuple(jnp.asarray(v) for v in d), tiny))
     use_x = np.abs(d[0]) <= np.maximum(np.abs(d[1]), np.abs(d[2]))
     helper = np.where(use_x, [[1.0], [0.0], [0.0]], [[0.0], [1.0], [0.0]])
