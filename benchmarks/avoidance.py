@@ -206,7 +206,7 @@ def cost(jaxdmp, quick: bool) -> dict:
     from benchmarks import timing
     from benchmarks.rollouts import arm_scene
     from jaxdmp import control
-    from jaxdmp.rollout import _rollout
+    from jaxdmp.rollout import rollout_kernel
 
     n, steps = (64, 100) if quick else (1024, 1000)
     arm, sc, goal = arm_scene(jaxdmp, n, 16)
@@ -216,11 +216,11 @@ def cost(jaxdmp, quick: bool) -> dict:
     cfgs = {c: jaxdmp.ControlConfig(avoidance=c) for c in ("push", "safe")}
 
     def forward(g, sc, cfg):
-        return _rollout(arm, dmp, g, sc, steps, DT, cfg, None, None).clearance
+        return rollout_kernel(arm, dmp, g, sc, steps, DT, cfg, None, None).clearance
 
     def loss(gamma, xi, sc):
         g = dataclasses.replace(gains, gamma=gamma, xi=xi)
-        tr = _rollout(arm, dmp, g, sc, steps, DT, cfgs["safe"], None, None)
+        tr = rollout_kernel(arm, dmp, g, sc, steps, DT, cfgs["safe"], None, None)
         return (jnp.mean(jnp.sum((tr.x[-1] - goal) ** 2, axis=-1))
                 + jnp.mean(jax.nn.softplus((0.03 - tr.clearance) / 0.01) * 0.01))
 

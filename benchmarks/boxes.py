@@ -267,7 +267,7 @@ def point_cloud(quick: bool, coal=None) -> dict:
     # The library's path for sphere sets (what `jaxdmp.nearest` takes for concrete spheres,
     # and the Monitor / Controller for `point_obstacles`): point-segment selection, the
     # chunked argmin over the 1e5 points, the winners' exact separations.
-    near = jax.jit(lambda c, o: geometry._nearest(c, o.capsules, o.mask, True)
+    near = jax.jit(lambda c, o: geometry.nearest_kernel(c, o.capsules, o.mask, True)
                    .separation.distance)
     t_direct = timing.compile_and_time(near, links, direct, repeats=10 if quick else 30)
     # One control step's monitoring: the Gen3's FK and every link's nearest point.

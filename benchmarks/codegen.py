@@ -30,7 +30,7 @@ def main(quick: bool = False) -> dict:
     from benchmarks import timing
     from benchmarks.rollouts import arm_scene
     from jaxdmp import control
-    from jaxdmp.rollout import _rollout
+    from jaxdmp.rollout import rollout_kernel
 
     n_arms, steps = (32, 50) if quick else (256, 200)
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
@@ -40,14 +40,14 @@ def main(quick: bool = False) -> dict:
 
     def forward(avoidance):
         cfg = jaxdmp.ControlConfig(avoidance=avoidance)
-        return lambda g, sc: _rollout(arm, dmp, g, sc, steps, 0.01, cfg, None, None).clearance
+        return lambda g, sc: rollout_kernel(arm, dmp, g, sc, steps, 0.01, cfg, None, None).clearance
 
     push = jaxdmp.ControlConfig(avoidance="push")
 
     def push_grad(gamma, sc):
         def loss(gamma):
             g = dataclasses.replace(gains, gamma=gamma)
-            tr = _rollout(arm, dmp, g, sc, steps, 0.01, push, None, None)
+            tr = rollout_kernel(arm, dmp, g, sc, steps, 0.01, push, None, None)
             return (jnp.mean(jnp.sum((tr.x[-1] - goal) ** 2, -1))
                     + jnp.mean(jax.nn.softplus((0.02 - tr.clearance) / 0.01)))
         return jax.grad(loss)(gamma)

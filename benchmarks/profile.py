@@ -33,7 +33,7 @@ def _compiled(kind: str, grad: bool, steps: int, avoidance: str = "safe"):
 
     import jaxdmp
     from benchmarks.rollouts import arm_scene, point_scene
-    from jaxdmp.rollout import _rollout
+    from jaxdmp.rollout import rollout_kernel
 
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
     if kind == "arm":
@@ -47,7 +47,7 @@ def _compiled(kind: str, grad: bool, steps: int, avoidance: str = "safe"):
 
     def loss(gamma, beta, sc):
         g = dataclasses.replace(gains, gamma=gamma, beta=beta)
-        tr = _rollout(arm, dmp, g, sc, steps, dt, cfg, None, None)
+        tr = rollout_kernel(arm, dmp, g, sc, steps, dt, cfg, None, None)
         return jnp.mean(tr.x[-1] ** 2) + jnp.mean(jax.nn.softplus(-tr.clearance / 0.01))
 
     fn = jax.value_and_grad(loss, argnums=(0, 1)) if grad else loss

@@ -105,7 +105,7 @@ def arm_rollouts(n_arms, steps, n_obs, quick):
     import jax.numpy as jnp
 
     import jaxdmp
-    from jaxdmp.rollout import _rollout
+    from jaxdmp.rollout import rollout_kernel
 
     arm, sc, goal = arm_scene(jaxdmp, n_arms, n_obs)
     sc, goal = _split_over_devices((sc, jnp.asarray(goal)), n_arms)
@@ -115,11 +115,11 @@ def arm_rollouts(n_arms, steps, n_obs, quick):
     dt = 0.01
 
     def forward(g, sc):
-        return _rollout(arm, dmp, g, sc, steps, dt, cfg, None, None)
+        return rollout_kernel(arm, dmp, g, sc, steps, dt, cfg, None, None)
 
     def loss(gamma, beta, sc):
         g = dataclasses.replace(gains, gamma=gamma, beta=beta)
-        tr = _rollout(arm, dmp, g, sc, steps, dt, cfg, None, None)
+        tr = rollout_kernel(arm, dmp, g, sc, steps, dt, cfg, None, None)
         reach = jnp.mean(jnp.sum((tr.x[-1] - goal) ** 2, axis=-1))
         hit = jnp.mean(jax.nn.softplus((0.02 - tr.clearance) / 0.01) * 0.01)
         return reach + hit
@@ -167,7 +167,7 @@ def arm_step_breakdown(n_arms, n_obs, quick):
     import jaxdmp
     from benchmarks import timing
     from jaxdmp import control
-    from jaxdmp.geometry import _nearest
+    from jaxdmp.geometry import nearest_kernel
 
     arm, sc, goal = arm_scene(jaxdmp, n_arms, n_obs)
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
@@ -178,7 +178,7 @@ def arm_step_breakdown(n_arms, n_obs, quick):
     goal = jnp.asarray(goal)
     st = control.ArmState(q, jnp.zeros_like(x0), jnp.ones(x0.shape[:-1], jnp.float32))
     caps, mask = control._obstacles_for_arms(sc.obstacles, kin.capsules, True)
-    world = control._components(jaxdmp.Obstacles(caps, mask), jnp.float32)
+    world = control.obstacle_components(jaxdmp.Obstacles(caps, mask), jnp.float32)
     ga = jax.tree.map(lambda v: v[..., None], g)
     split = lambda u: tuple(u[..., i] for i in range(3))  # noqa: E731
     v = jnp.full_like(x0, 0.1)
@@ -194,9 +194,9 @@ def arm_step_breakdown(n_arms, n_obs, quick):
         "kinematics: FK + link/EE Jacobians": (jax.jit(lambda q: arm.kinematics(q)), (q,)),
         "FK + capsules only": (jax.jit(lambda q: arm.kinematics(q).capsules), (q,)),
         "links x spheres nearest, sphere kernel (with witnesses)": (jax.jit(
-            lambda k: _nearest(k, caps, mask[..., None, :], True)), (kin.capsules,)),
+            lambda k: nearest_kernel(k, caps, mask[..., None, :], True)), (kin.capsules,)),
         "links x spheres nearest, capsule kernel (with witnesses)": (jax.jit(
-            lambda k: _nearest(k, caps, mask[..., None, :], False)), (kin.capsules,)),
+            lambda k: nearest_kernel(k, caps, mask[..., None, :], False)), (kin.capsules,)),
         "EE closest points + steering field (16 obstacles)": (jax.jit(
             lambda x, v: control._field_components(split(x), split(v), world, ga, 0.0)),
             (x0, v)),

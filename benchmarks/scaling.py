@@ -66,7 +66,7 @@ def _time(fn, args, quick, max_time=15.0):
 def _functions(arm):
     import jax
 
-    from jaxdmp.geometry import _nearest
+    from jaxdmp.geometry import nearest_kernel
     from jaxdmp.monitor import MonitorConfig, _monitor
 
     no_self = MonitorConfig(self_collision=False)
@@ -80,7 +80,7 @@ def _functions(arm):
             lambda q, o: _monitor(arm, q, o, None, full).self_collision),
         # Distances only, capsules given: the pure link-obstacle kernel (what the peers do).
         "link-obstacle nearest, capsules given": jax.jit(
-            lambda caps, o: _nearest(caps, o.capsules, o.mask[..., None, :])),
+            lambda caps, o: nearest_kernel(caps, o.capsules, o.mask[..., None, :])),
     }
 
 
@@ -122,7 +122,7 @@ def coal_rows(arm, jnp, jaxdmp, quick):
     except ImportError:
         return {"error": "coal not installed"}
     from benchmarks import timing
-    from jaxdmp.geometry import _expand_pairs
+    from jaxdmp.geometry import expand_pairs
 
     q, c, r = _scene(1, 64, seed=5)
     caps = arm.kinematics(jnp.asarray(q[0])).capsules  # (1, L)
@@ -157,7 +157,7 @@ def coal_rows(arm, jnp, jaxdmp, quick):
                                      req, res))
     got = np.asarray(got).reshape(len(links), len(spheres))
     obs = jaxdmp.sphere(jnp.asarray(c[0]), jnp.asarray(r[0]))
-    xe, ye = _expand_pairs(jaxdmp.Capsule(caps.a[0], caps.b[0], caps.radius[0]), obs)
+    xe, ye = expand_pairs(jaxdmp.Capsule(caps.a[0], caps.b[0], caps.radius[0]), obs)
     ours = np.asarray(jaxdmp.separation(xe, ye).distance)
     apart = (ours > 1e-3) & (got > 1e-3)
     return {

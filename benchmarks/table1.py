@@ -70,7 +70,7 @@ def _us(t):
 
 def _pure_functions(arm, jax, jnp):
     """Jitted pure functions of (q (..., 1, 7), obstacles, base) with the arm as a constant."""
-    from jaxdmp.monitor import MonitorConfig, _distances, _monitor
+    from jaxdmp.monitor import MonitorConfig, _monitor, monitor_distances
 
     cfg = MonitorConfig()
     no_self = MonitorConfig(self_collision=False)
@@ -80,7 +80,7 @@ def _pure_functions(arm, jax, jnp):
             lambda q, o, b: _monitor(arm, q, o, b, no_self).obstacle),
         "distance between own links": jax.jit(
             lambda q, o, b: _monitor(arm, q, o, b, cfg).self_collision),
-        "whole loop": jax.jit(lambda q, o, b: _distances(arm, q, o, b, cfg)),
+        "whole loop": jax.jit(lambda q, o, b: monitor_distances(arm, q, o, b, cfg)),
         "whole loop + kinematics": jax.jit(lambda q, o, b: _monitor(arm, q, o, b, cfg)),
         "clearance only": jax.jit(lambda q, o, b: _monitor(arm, q, o, b, cfg).clearance),
     }
@@ -234,10 +234,10 @@ def _profile(quick, jax, jnp, jaxdmp):
                                                r.self_collision.distance, r.clearance))(
         _monitor(arm, q, o, b, cfg)))
     trivial = jax.jit(lambda q: q + 1)
-    from jaxdmp.monitor import _check_arm_inputs
+    from jaxdmp.monitor import check_arm_inputs
 
     def validation_only():
-        _check_arm_inputs(arm, qn, None)
+        check_arm_inputs(arm, qn, None)
         jaxdmp.geometry.as_capsule(obs_np.capsules, "obstacles")
 
     calls = {

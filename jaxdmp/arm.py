@@ -28,20 +28,20 @@ from jaxdmp._vec import split
 from jaxdmp.geometry import Capsule, as_capsule, separation
 from jaxdmp.kinematics import (
     Chain,
-    _arrayish,
-    _as_float,
-    _check_poses,
-    _check_vectors,
-    _concrete_or_array,
-    _fk,
-    _float_dtype,
-    _host,
-    _jacobians,
-    _lincomb,
-    _point_jacobian_columns,
-    _take_static,
+    arrayish,
+    as_float,
     call_bound,
+    chain_fk,
+    check_poses,
+    check_vectors,
+    concrete_or_array,
+    fast_float_dtype,
+    geometric_jacobians,
+    host_constant,
+    linear_combination,
+    point_jacobian_columns,
     prepare,
+    take_static,
 )
 from jaxdmp.robots import kinova_gen3
 
@@ -222,12 +222,13 @@ class Arm:
 
 
 def _as_base(base):
-    # Model constants stay NumPy (`kinematics._host`): building an arm starts no JAX backend.
+    # Model constants stay NumPy (`kinematics.host_constant`): building an arm starts no JAX
+    # backend.
     if base is None:
-        return _host(np.eye(4))
+        return host_constant(np.eye(4))
     base = _checks.as_array("base", base)
-    base = (_host(np.asarray(base, _checks.float_dtype(base))) if isinstance(base, np.ndarray)
-            else _checks.as_float_array("base", base))
+    base = (host_constant(np.asarray(base, _checks.float_dtype(base)))
+            if isinstance(base, np.ndarray) else _checks.as_float_array("base", base))
     if base.shape != (4, 4):
         raise ValueError(f"base: expected shape (4, 4), got {tuple(base.shape)}")
     _checks.check_finite("base", base)
@@ -236,7 +237,7 @@ def _as_base(base):
 
 def _as_tool(tool):
     if tool is None:
-        return _host(np.eye(4))
+        return host_constant(np.eye(4))
     t = np.asarray(tool, dtype=np.float64)
     if t.shape == ():
         t = np.array([0.0, 0.0, float(t)])
@@ -247,7 +248,7 @@ def _as_tool(tool):
     if t.shape != (4, 4) or not np.all(np.isfinite(t)):
         raise ValueError(f"tool: expected a distance, a (3,) offset or a finite (4, 4) pose, "
                          f"got shape {t.shape}")
-    return _host(t)
+    return host_constant(t)
 
 
 def _check_pairs(pairs, n_links: int) -> tuple[tuple[int, int], ...]:
@@ -280,13 +281,13 @@ def _prepare_arm(arm, q, base):
     if isinstance(arm, Arm):
         q, base, _ = prepare(arm.chain, q, base)
         return q, base
-    q, base = _arrayish(q, "q"), None if base is None else _arrayish(base, "base")
-    dtype = _float_dtype(q) if base is None else _float_dtype(q, base)
-    q = _as_float("q", q, dtype)
-    _check_vectors("q", q, arm.dof)
+    q, base = arrayish(q, "q"), None if base is None else arrayish(base, "base")
+    dtype = fast_float_dtype(q) if base is None else fast_float_dtype(q, base)
+    q = as_float("q", q, dtype)
+    check_vectors("q", q, arm.dof)
     if base is not None:
-        base = _as_float("base", base, dtype)
-        _check_poses("base", base)
+        base = as_float("base", base, dtype)
+        check_poses("base", base)
         _checks.broadcast_batch("q and base", q.shape[:-1], base.shape[:-2])
     return q, base
 
@@ -296,17 +297,18 @@ def _base(arm, base, dtype):
 
 
 def _arm_link_poses(arm: Arm, q, base):
-    poses = _fk(arm.chain, q, _base(arm, base, q.dtype))
-    return _take_static(poses, arm.link_frames, axis=-3)
+    poses = chain_fk(arm.chain, q, _base(arm, base, q.dtype))
+    return take_static(poses, arm.link_frames, axis=-3)
 
 
 def _arm_kinematics(arm: Arm, q, base) -> ArmKinematics:
     dtype = q.dtype
-    poses = _fk(arm.chain, q, _base(arm, base, dtype))  # (..., F, 4, 4)
-    link_poses = _take_static(poses, arm.link_frames, axis=-3)
-    link_jac = _jacobians(arm.chain, poses, arm.link_frames, link_poses[..., :3, 3])
+    poses = chain_fk(arm.chain, q, _base(arm, base, dtype))  # (..., F, 4, 4)
+    link_poses = take_static(poses, arm.link_frames, axis=-3)
+    link_jac = geometric_jacobians(arm.chain, poses, arm.link_frames, link_poses[..., :3, 3])
     ee_pose = _compose(poses[..., arm.ee_frame, :, :], arm.tool.astype(dtype))
-    ee_jac = _jacobians(arm.chain, poses, (arm.ee_frame,), ee_pose[..., None, :3, 3])[..., 0, :, :]
+    ee_jac = geometric_jacobians(arm.chain, poses, (arm.ee_frame,),
+                                 ee_pose[..., None, :3, 3])[..., 0, :, :]
     caps = _world_capsules(arm.local_capsules, link_poses)
     return ArmKinematics(link_poses, link_jac, caps, ee_pose, ee_jac)
 
@@ -349,17 +351,17 @@ def _columns(jac) -> dict:
     return {j: tuple(jac[..., i, j] for i in range(3)) for j in range(jac.shape[-1])}
 
 
-def _controller_fk(arm: Arm, q, base, unroll: bool = False):
+def controller_fk(arm: Arm, q, base, unroll: bool = False):
     """An Arm's FK as `_pose_components` lists [f][row][col] of (...) arrays (`unroll`:
-    see `kinematics._fk`)."""
+    see `kinematics.chain_fk`)."""
     q, base = _prepare_arm(arm, q, base)
-    return _fk(arm.chain, q, _base(arm, base, q.dtype), components=True, unroll=unroll)
+    return chain_fk(arm.chain, q, _base(arm, base, q.dtype), components=True, unroll=unroll)
 
 
-def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
+def controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
     """`ControlKinematics` of any arm at q (..., dof), base None or (..., 4, 4).
 
-    For an `Arm`: the FK on components (`_fk(..., components=True)`; or `comps`, its result
+    For an `Arm`: the FK on components (`chain_fk(..., components=True)`; or `comps`, its result
     computed by the caller), the capsules and the end-effector point built from them, point
     Jacobians straight from the joint axes (z_j x (p - o_j); no link Jacobians). Other arms:
     their `kinematics`, split, and shifted link Jacobians."""
@@ -369,7 +371,7 @@ def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
         origin = kin.link_poses[..., :3, 3]
         def columns(points, links=None):
             pick = (lambda v: v) if links is None else (  # noqa: E731
-                lambda v: _take_static(v, links, -3 if v.ndim > origin.ndim else -2))
+                lambda v: take_static(v, links, -3 if v.ndim > origin.ndim else -2))
             return _columns(_shifted_jacobian(pick(jv), pick(jw),
                                               jnp.stack(points, -1) - pick(origin)))
 
@@ -377,23 +379,23 @@ def _controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
             split(kin.ee_pose[..., :3, 3]), _columns(kin.ee_jacobian[..., :3, :]),
             split(kin.capsules.a), split(kin.capsules.b), kin.capsules.radius, columns)
     if comps is None:
-        comps = _controller_fk(arm, q, base)
+        comps = controller_fk(arm, q, base)
     dtype = comps[0][0][0].dtype
-    tool = _concrete_or_array(arm.tool, dtype)
+    tool = concrete_or_array(arm.tool, dtype)
     ee = comps[arm.ee_frame]
-    x = tuple(_lincomb(ee[i], tool[:, 3]) for i in range(3))  # (T_ee tool)[:3, 3]
-    ee_cols = _point_jacobian_columns(arm.chain, comps, (arm.ee_frame,),
-                                      tuple(v[..., None] for v in x))
+    x = tuple(linear_combination(ee[i], tool[:, 3]) for i in range(3))  # (T_ee tool)[:3, 3]
+    ee_cols = point_jacobian_columns(arm.chain, comps, (arm.ee_frame,),
+                                     tuple(v[..., None] for v in x))
     ee_cols = {j: tuple(v[..., 0] for v in col) for j, col in ee_cols.items()}
     local = _cast_capsule(arm.local_capsules, dtype)
-    la, lb = (_concrete_or_array(v, dtype) for v in (local.a, local.b))
-    ends = [tuple(jnp.stack([_lincomb(comps[f][i], (*e[k], 1))  # T_f applied to e[k]
+    la, lb = (concrete_or_array(v, dtype) for v in (local.a, local.b))
+    ends = [tuple(jnp.stack([linear_combination(comps[f][i], (*e[k], 1))  # T_f applied to e[k]
                              for k, f in enumerate(arm.link_frames)], axis=-1)
                   for i in range(3)) for e in (la, lb)]
     radius = jnp.broadcast_to(local.radius, ends[0][0].shape)
     return ControlKinematics(
         x, ee_cols, ends[0], ends[1], radius,
-        lambda points, links=None: _point_jacobian_columns(
+        lambda points, links=None: point_jacobian_columns(
             arm.chain, comps, arm.link_frames if links is None
             else tuple(arm.link_frames[i] for i in links), points))
 
@@ -674,7 +676,8 @@ def kinova_gen3_arm(base=None, camera: bool = True, dof: int = 7, tool=None) -> 
     if camera:
         table = (*table[:-1], ("bracelet_link", *robots.GEN3_BRACELET_CAMERA))
     names = [row[0] for row in table]
-    local = Capsule(_host([row[1] for row in table]), _host([row[2] for row in table]),
-                    _host([row[3] for row in table]))
+    local = Capsule(host_constant([row[1] for row in table]),
+                    host_constant([row[2] for row in table]),
+                    host_constant([row[3] for row in table]))
     return Arm.create(chain, names, local, base=base, tool=tool, ee_frame="end_effector_link",
                       self_pairs=robots.GEN3_SELF_PAIRS[dof])

@@ -140,7 +140,7 @@ def _candidates(p, d, h, tiny):
     return jnp.concatenate([breaks, stationary, cross], axis=-1)
 
 
-def _capsule_box(a, b, r, center, rotation, half):
+def capsule_box_kernel(a, b, r, center, rotation, half):
     """Separation of capsules (a, b, r) and boxes, all broadcast to one batch shape."""
     dtype = a.dtype
     tiny = float(jnp.finfo(dtype).tiny) ** 0.5
@@ -179,7 +179,7 @@ def _capsule_box(a, b, r, center, rotation, half):
     return Separation(sdf - r, point_x, point_y, normal)
 
 
-_capsule_box_jit = jax.jit(_capsule_box)
+_capsule_box_jit = jax.jit(capsule_box_kernel)
 
 
 def capsule_box_separation(capsule: Capsule, box: Box) -> Separation:

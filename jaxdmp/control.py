@@ -38,25 +38,30 @@ import numpy as np
 from jaxdmp import _checks, solids
 from jaxdmp._fusion import materialize
 from jaxdmp._vec import split, stack, tiny_length
-from jaxdmp.arm import Arm, ControlKinematics, _controller_fk, _controller_kinematics
-from jaxdmp.dmp import DMP, DMPState, _acceleration, _forcing
-from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, _steering_toward
+from jaxdmp.arm import Arm, ControlKinematics, controller_fk, controller_kinematics
+from jaxdmp.dmp import DMP, DMPState, dmp_acceleration_kernel, forcing_kernel
+from jaxdmp.field import BETA_PYDMP, GAMMA_SEED, steering_toward
 from jaxdmp.geometry import (
     NO_CONTACT,
     Capsule,
-    _inverse_length_sq,
-    _nearest_components,
-    _point_axis,
-    _separation_components,
-    _sphere_selection,
+    inverse_length_sq,
+    nearest_components,
+    project_onto_axis,
+    separation_components,
+    sphere_selection,
 )
-from jaxdmp.kinematics import _take_static
+from jaxdmp.kinematics import take_static
 from jaxdmp.monitor import Obstacles
-from jaxdmp.orientation import OrientationState, _exp, _multiply, _normalize
-from jaxdmp.orientation import _acceleration as _orientation_acceleration
-from jaxdmp.orientation import _from_matrix as _quaternion_from_matrix
+from jaxdmp.orientation import (
+    OrientationState,
+    orientation_acceleration_kernel,
+    quat_exp,
+    quat_from_matrix,
+    quat_multiply,
+    quat_normalize,
+)
 from jaxdmp.qp import PENALTY
-from jaxdmp.safety import DamperGains, _safe_velocity, distance_rows
+from jaxdmp.safety import DamperGains, distance_rows, safe_velocity_kernel
 
 __all__ = [
     "ArmState",
@@ -315,7 +320,7 @@ def _jjt(cols):
     return tuple(sum(col[a] * col[b] for col in cols.values()) for a, b in _UPPER)
 
 
-def _times(cols, qd):
+def jacobian_times(cols, qd):
     """J qd (3-tuple) from J's columns and qd, a list of dof (...) arrays."""
     return tuple(sum(col[i] * qd[j] for j, col in cols.items()) for i in range(3))
 
@@ -363,9 +368,9 @@ def _pose_task(arm, odmp, state, orientation, base, v_des, tau, dt, config):
     scaled angular velocity state.omega, on the position DMP's phase."""
     goal_o, start_o = orientation
     kin = arm.kinematics(state.q, base)  # the public FK: rotation and angular Jacobian
-    quat = _quaternion_from_matrix(kin.ee_pose[..., :3, :3])
+    quat = quat_from_matrix(kin.ee_pose[..., :3, :3])
     jp, jw = kin.ee_jacobian[..., :3, :], kin.ee_jacobian[..., 3:, :]
-    _, wdot, _ = _orientation_acceleration(odmp, OrientationState(quat, state.omega, state.s),
+    _, wdot, _ = orientation_acceleration_kernel(odmp, OrientationState(quat, state.omega, state.s),
                                            goal_o, start_o, 0.0)
     w = jnp.asarray(config.orientation_weight, jp.dtype)
     omega_des = (state.omega + dt * wdot) / tau
@@ -426,15 +431,15 @@ def point_step(dmp: DMP, g: Gains, state: DMPState, goal, x0, obs: Obstacles, dt
     state: DMPState x, v (..., 3), s (...); goal, x0 (..., 3); obs: Obstacles (..., O).
     Returns (new DMPState, StepRecord).
     """
-    world = _components(obs, state.x.dtype)
-    x, v, s, rec = _point_step_components(dmp, g, (split(state.x), split(state.v), state.s),
-                                          split(goal), split(x0), world, dt, config)
+    world = obstacle_components(obs, state.x.dtype)
+    x, v, s, rec = point_step_components(dmp, g, (split(state.x), split(state.v), state.s),
+                                         split(goal), split(x0), world, dt, config)
     new = DMPState(stack(x), stack(v), s)
     return new, StepRecord(new.x, new.v, None, None, stack(rec[0]), rec[1],
                            nearest_obstacle=rec[2])
 
 
-def _components(obs: Obstacles, dtype):
+def obstacle_components(obs: Obstacles, dtype):
     """Obstacles as component arrays: (a 3-tuple, d = b - a 3-tuple, 1 / d.d (0 for spheres),
     radius, mask), each (..., O), and the solid blocks: a tuple of (kind, primitives (..., K)
     of `dtype`, mask (..., K)), one per kind present (`jaxdmp.solids`). The point rollout works
@@ -444,20 +449,20 @@ def _components(obs: Obstacles, dtype):
     a = tuple(c.a[..., i] for i in range(3))
     d = tuple(c.b[..., i] - c.a[..., i] for i in range(3))
     blocks = tuple((kind, *solids.block(obs, kind, dtype)) for kind in solids.present(obs))
-    return a, d, _inverse_length_sq(d), c.radius, obs.mask, blocks
+    return a, d, inverse_length_sq(d), c.radius, obs.mask, blocks
 
 
 def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
     """The steering term of a point x from the closest points of every obstacle, and its
-    distances. x, v 3-tuples of (...); world from `_components` (..., O) (its solid blocks
+    distances. x, v 3-tuples of (...); world from `obstacle_components` (..., O) (its solid blocks
     (..., K)); g's arrays (...).
-    `by_adds` (static): sum over the obstacles by adds (see `field._steering_toward`).
+    `by_adds` (static): sum over the obstacles by adds (see `field.steering_toward`).
     `turn`: dt / tau (...) of the step that applies the term (bounds its rotation, see
     `field._bound_turn`), or None for the published term.
     Returns (field 3-tuple (...), signed distances (..., O + B + S): the capsules, then the
     solid blocks, NO_CONTACT where masked)."""
     a, d, inv_dd, r, mask, blocks = world
-    _, gap, gg, inv = _point_axis(x, a, d, inv_dd)
+    _, gap, gg, inv = project_onto_axis(x, a, d, inv_dd)
     norm = gg * inv  # |gap|: from the axis to x
     dist = jnp.where(mask, norm - r - radius, jnp.asarray(NO_CONTACT, gg.dtype))
     # The closest surface point is axis + r gap / |gap|, so the vector from x to it is
@@ -487,15 +492,15 @@ def _field_components(x, v, world, g: Gains, radius, by_adds=False, turn=None):
         ah = tuple(cat(u, w) for u, w in zip(ah, b_ah))
         to_surface, has_a = cat(to_surface, b_len), cat(has_a, b_has)
         mask, dist = cat(mask, b_mask), cat(dist, b_dist)
-    field = _steering_toward(v, ah, to_surface, has_a,
-                             g.gamma, g.beta, g.distance_decay, mask, by_adds, turn)
+    field = steering_toward(v, ah, to_surface, has_a,
+                            g.gamma, g.beta, g.distance_decay, mask, by_adds, turn)
     return field, dist
 
 
-def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
-                           config: ControlConfig):
+def point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
+                          config: ControlConfig):
     """`point_step` on component arrays. state = (x 3-tuple, v 3-tuple, s); goal, x0
-    3-tuples; world from `_components`. Returns (x, v, s, (field 3-tuple, clearance, the
+    3-tuples; world from `obstacle_components`. Returns (x, v, s, (field 3-tuple, clearance, the
     nearest obstacle's index or -1))."""
     x, v, s = state
     tau = jnp.asarray(dmp.tau)
@@ -513,7 +518,7 @@ def _point_step_components(dmp: DMP, g: Gains, state, goal, x0, world, dt,
     v = _turn_components(v, tuple(c / tau for c in field), dt)
     bracket = [K[i] * (goal[i] - x[i]) - D[i] * v[i] for i in range(3)]
     if dmp.form == "hoffmann":
-        f = _forcing(dmp, s)
+        f = forcing_kernel(dmp, s)
         bracket = [bracket[i] + K[i] * (f[..., i] - (goal[i] - x0[i]) * s) for i in range(3)]
     v_new = tuple(v[i] + dt * bracket[i] / tau for i in range(3))
     x_new = tuple(x[i] + dt * v_new[i] / tau for i in range(3))
@@ -542,16 +547,16 @@ def _spheres_only(obs: Obstacles, config: ControlConfig, n_arms: int) -> bool:
     return obs.spheres and not (config.other_arms and n_arms > 1)
 
 
-def _arm_prelude(arm: Arm, q, obs: Obstacles, base, config: ControlConfig):
+def fk_and_sphere_selection(arm: Arm, q, obs: Obstacles, base, config: ControlConfig):
     """What `arm_step` computes first from q alone, for an `Arm`: the FK components and,
     for sphere obstacles, the links' nearest-sphere selection (else None). A rollout's
-    gradient need not recompute them (see `rollout._rollout`)."""
-    comps = _controller_fk(arm, q, base)
-    kin = _controller_kinematics(arm, q, base, comps)
+    gradient need not recompute them (see `rollout.rollout_kernel`)."""
+    comps = controller_fk(arm, q, base)
+    kin = controller_kinematics(arm, q, base, comps)
     if not _spheres_only(obs, config, kin.radius.shape[-2]):
         return comps, None
     caps, mask = _obstacles_for_arms(obs, kin.capsules, config.other_arms)
-    return comps, _sphere_selection(kin.capsules, caps, mask[..., None, :])
+    return comps, sphere_selection(kin.capsules, caps, mask[..., None, :])
 
 
 def _self_rows(kin: ControlKinematics, pairs, dof: int, k: int):
@@ -559,9 +564,9 @@ def _self_rows(kin: ControlKinematics, pairs, dof: int, k: int):
     d_dot = a . qdot rows (..., A, k, dof), a = -n^T (J_i(p_i) - J_j(p_j)) (`distance_rows`),
     p_i, p_j the witness points, each on its own link's rigid body."""
     si, sj = (tuple(int(i) for i in v) for v in zip(*pairs))
-    take = lambda comp, idx: tuple(_take_static(v, idx, -1) for v in comp)  # noqa: E731
-    ri, rj = (_take_static(kin.radius, idx, -1) for idx in (si, sj))
-    dist, pi, pj, normal = _separation_components(
+    take = lambda comp, idx: tuple(take_static(v, idx, -1) for v in comp)  # noqa: E731
+    ri, rj = (take_static(kin.radius, idx, -1) for idx in (si, sj))
+    dist, pi, pj, normal = separation_components(
         take(kin.a, si), take(kin.b, si), ri, take(kin.a, sj), take(kin.b, sj), rj,
         barriers=True)
     # Computed once: else XLA:CPU fuses the whole pair kernel into the rows' assembly and
@@ -594,7 +599,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         obs: Obstacles (..., O).
         base: (..., A, 4, 4) base poses or None.
         dt: step, s.
-        prelude: None, or (an `Arm` only) `_arm_prelude(arm, state.q, obs, base, config)`
+        prelude: None, or (an `Arm` only) `fk_and_sphere_selection(arm, state.q, obs, base, config)`
             computed by the caller (a rollout computes it outside the step's
             rematerialised part).
         obstacle_velocity: None (static obstacles), or (..., O, 3) each obstacle's
@@ -615,7 +620,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         (new ArmState, StepRecord).
     """
     comps, selection = (None, None) if prelude is None else prelude
-    kin = _controller_kinematics(arm, state.q, base, comps)  # component arrays (docstring)
+    kin = controller_kinematics(arm, state.q, base, comps)  # component arrays (docstring)
     dtype = kin.radius.dtype
     x = jnp.stack(kin.x, axis=-1)
     links = kin.capsules
@@ -630,7 +635,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
     joint = config.space == "joint"
     if joint:
         # The DMP drives q itself (x0, goal: joint positions): its velocity is the nominal.
-        _, vdot, _ = _acceleration(dmp, DMPState(state.q, state.v, state.s), goal, x0, 0.0)
+        _, vdot, _ = dmp_acceleration_kernel(dmp, DMPState(state.q, state.v, state.s), goal, x0,
+                                             0.0)
         v_des = state.v + dt * vdot
         qdot = [v_des[..., j] / tau_s for j in range(dof)]
         field = jnp.zeros_like(x)
@@ -641,7 +647,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # the pad that assembles v's as arrays, not as the field's whole reverse pass per
         # element.
         vsplit = tuple(materialize(c) for c in split(state.v))
-        world = _components(Obstacles(caps, mask), dtype)[:5] + (tuple(
+        world = obstacle_components(Obstacles(caps, mask), dtype)[:5] + (tuple(
             (kind, *solids.block(obs, kind, dtype, arm_axis=True))
             for kind in solids.present(obs)),)
         field, ee_dist = _field_components(kin.x, vsplit, world, ga, config.ee_radius,
@@ -650,7 +656,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         # The steering rotation first, then the DMP's spring-damper on the turned velocity
         # (the splitting of `point_step`).
         turned = _turn(state.v, field / tau, dt)
-        _, vdot, _ = _acceleration(dmp, DMPState(x, turned, state.s), goal, x0, 0.0)
+        _, vdot, _ = dmp_acceleration_kernel(dmp, DMPState(x, turned, state.s), goal, x0, 0.0)
         v_des = turned + dt * vdot
         if orientation is None:
             ee_jjt = tuple(materialize(v) for v in _jjt(ee))  # both of its solves read it
@@ -675,9 +681,9 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             return jax.tree.map(lambda v: v[..., lo:hi, :] if v.ndim > mask.ndim
                                 else v[..., lo:hi], caps), mask[..., None, lo:hi]
 
-        index, valid, (d, c, _, normal) = _nearest_components(
+        index, valid, (d, c, _, normal) = nearest_components(
             links, *block(0, n_obs), obs.spheres, (kin.a, kin.b))
-        arm_index, arm_valid, (arm_d, arm_c, _, arm_normal) = _nearest_components(
+        arm_index, arm_valid, (arm_d, arm_c, _, arm_normal) = nearest_components(
             links, *block(n_obs, mask.shape[-1]), False, (kin.a, kin.b))
         d_links = d  # the obstacles' rows; the clearance takes both
         d = jnp.minimum(d, arm_d)
@@ -685,7 +691,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         near_valid = valid | arm_valid
         obs_caps, obs_mask, obs_spheres = *block(0, n_obs), obs.spheres
     else:
-        index, valid, (d, c, _, normal) = _nearest_components(
+        index, valid, (d, c, _, normal) = nearest_components(
             links, caps, mask[..., None, :], spheres, (kin.a, kin.b),
             selection)  # (..., A, L) each
         d_links = d
@@ -736,7 +742,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             qdot = [qdot[j] + q_avoid[j] - back[..., j] for j in range(dof)]
         else:
             # Null space of the end-effector task: N q = q - J+ (J q).
-            back = _dls(ee, _times(ee, q_avoid), config.null_damping, dof, ee_jjt)
+            back = _dls(ee, jacobian_times(ee, q_avoid), config.null_damping, dof, ee_jjt)
             qdot = [qdot[j] + q_avoid[j] - back[j] for j in range(dof)]
 
     if config.avoidance == "safe":
@@ -751,7 +757,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         if config.obstacle_rows == 2:
             # The next nearest obstacle of each link (config.obstacle_rows).
             others = obs_mask & (jnp.arange(obs_mask.shape[-1]) != index[..., None])
-            index2, valid2, (d2, c2, _, normal2) = _nearest_components(
+            index2, valid2, (d2, c2, _, normal2) = nearest_components(
                 links, obs_caps, others, obs_spheres, (kin.a, kin.b))
             rows = jnp.concatenate(
                 [rows, distance_rows(normal2, kin.point_columns(c2), dof)], -2)
@@ -826,13 +832,13 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                               *(jnp.asarray(v, dtype) for v in (
                                   config.xi_joint, config.q_safe, config.q_influence)))
         limited_arr = jnp.asarray(arm.limited, bool)
-        qd, _ = _safe_velocity(jnp.stack(qdot, axis=-1), jac, rows, d_rows, valid_rows,
-                               state.q,
-                               lower, upper, limited_arr, qd_max, dampers,
-                               1.0 if joint else config.joint_weight, config.qp_iterations,
-                               PENALTY, drift,
-                               None if config.accel_max is None or qdot_prev is None
-                               else (qdot_prev, config.accel_max * dt))
+        qd, _ = safe_velocity_kernel(jnp.stack(qdot, axis=-1), jac, rows, d_rows, valid_rows,
+                                     state.q,
+                                     lower, upper, limited_arr, qd_max, dampers,
+                                     1.0 if joint else config.joint_weight, config.qp_iterations,
+                                     PENALTY, drift,
+                                     None if config.accel_max is None or qdot_prev is None
+                                     else (qdot_prev, config.accel_max * dt))
         # The box holds the velocity limits and the position-limit dampers: no scaling, no
         # clamp (a start outside a limit recovers within qd_max, at least qd_max / 2
         # inwards, and never snaps back).
@@ -856,7 +862,7 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             q_next.append(qn)
     qdot = [(q_next[j] - q[j]) / dt for j in range(dof)]
     # Closed loop: the DMP continues from the velocity the arm really has.
-    x_dot = jnp.stack(_times(ee, qdot), axis=-1)
+    x_dot = jnp.stack(jacobian_times(ee, qdot), axis=-1)
     q_next, qdot = jnp.stack(q_next, axis=-1), jnp.stack(qdot, axis=-1)
     v = tau * (qdot if joint else x_dot)
     s = state.s * jnp.exp(-dmp.alpha * dt / dmp.tau)
@@ -874,6 +880,6 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                                                   **near)
     # The orientation DMP continues from the angular velocity the arm really has.
     w_real = jnp.einsum("...kj,...j->...k", jw, qdot)
-    quat_next = _normalize(_multiply(_exp(dt * w_real), quat))
+    quat_next = quat_normalize(quat_multiply(quat_exp(dt * w_real), quat))
     return (ArmState(q_next, v, s, tau * w_real),
             StepRecord(x_next, v, q_next, qdot, field, clearance, quat_next, **near))

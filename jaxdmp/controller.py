@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks, solids
-from jaxdmp.arm import Arm, ArmKinematics, _controller_fk, _controller_kinematics
-from jaxdmp.control import ArmState, ControlConfig, Gains, _times, arm_step
+from jaxdmp.arm import Arm, ArmKinematics, controller_fk, controller_kinematics
+from jaxdmp.control import ArmState, ControlConfig, Gains, arm_step, jacobian_times
 from jaxdmp.dmp import DMP
 from jaxdmp.geometry import Capsule
 from jaxdmp.monitor import (
@@ -34,11 +34,11 @@ from jaxdmp.monitor import (
     Monitor,
     MonitorConfig,
     Obstacles,
-    _check_arm_inputs,
-    _check_obstacles,
-    _distances,
+    check_arm_inputs,
+    check_obstacles,
+    monitor_distances,
 )
-from jaxdmp.orientation import _from_matrix as _quaternion_from_matrix
+from jaxdmp.orientation import quat_from_matrix
 from jaxdmp.rollout import check_dmp_dimension, orientation_dmp_for
 
 __all__ = ["Command", "Controller", "ControllerState", "controller_state", "controller_step"]
@@ -117,7 +117,7 @@ def _state(arm, dmp: DMP, q0, goal, base, joint=False, goal_orientation=None
            ) -> ControllerState:
     dtype = q0.dtype
     # The DMP's start: the end effector, or (joint space) the joints themselves.
-    x0 = q0 if joint else jnp.stack(_controller_kinematics(arm, q0, base).x, axis=-1)
+    x0 = q0 if joint else jnp.stack(controller_kinematics(arm, q0, base).x, axis=-1)
     lead = jnp.broadcast_shapes(x0.shape[:-1], goal.shape[:-1], jnp.shape(dmp.tau),
                                 jnp.shape(dmp.alpha))
     if goal_orientation is not None:
@@ -126,7 +126,7 @@ def _state(arm, dmp: DMP, q0, goal, base, joint=False, goal_orientation=None
     qdot = jnp.zeros((*lead, q0.shape[-1]), dtype)
     pose = () if goal_orientation is None else (
         jnp.zeros((*lead, 3), dtype),
-        jnp.broadcast_to(_quaternion_from_matrix(arm.kinematics(q0, base).ee_pose[..., :3, :3]),
+        jnp.broadcast_to(quat_from_matrix(arm.kinematics(q0, base).ee_pose[..., :3, :3]),
                          (*lead, 4)),
         jnp.broadcast_to(jnp.asarray(goal_orientation, dtype), (*lead, 4)))
     return ControllerState(jnp.ones(lead, dtype), vec(x0), vec(0.0), vec(goal),
@@ -138,11 +138,11 @@ def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_vel
           unroll=False, obstacle_velocity=None, odmp: DMP | None = None):
     """The step. `measured` (front only): a traced bool, qd is used where True (one compiled
     function for calls with and without qd). `unroll` (static): the FK's loop over frames
-    unrolled (`kinematics._fk`): one robot's step is launch-bound, and the loop ran ~30
+    unrolled (`kinematics.chain_fk`): one robot's step is launch-bound, and the loop ran ~30
     kernels a frame (-15% a step, about twice the compile time)."""
     dtype = q.dtype
-    comps = _controller_fk(arm, q, base, unroll) if isinstance(arm, Arm) else None
-    kin = _controller_kinematics(arm, q, base, comps)  # arm_step's own: XLA computes it once
+    comps = controller_fk(arm, q, base, unroll) if isinstance(arm, Arm) else None
+    kin = controller_kinematics(arm, q, base, comps)  # arm_step's own: XLA computes it once
     v, omega = state.v, state.omega
     tracked = state.goal_orientation is not None
     if qd is not None and tracked:  # the measured angular velocity: tau J_w(q) qd
@@ -153,7 +153,7 @@ def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_vel
     if qd is not None:
         # The DMP's measured velocity: tau J(q) qd, or (joint space) tau qd.
         jqd = qd if config.space == "joint" else jnp.stack(
-            _times(kin.ee_columns, [qd[..., j] for j in range(arm.dof)]), -1)
+            jacobian_times(kin.ee_columns, [qd[..., j] for j in range(arm.dof)]), -1)
         tau = jnp.broadcast_to(jnp.asarray(dmp.tau, dtype), state.s.shape)[..., None]
         v_meas = tau * jqd
         v = v_meas if measured is None else jnp.where(measured, v_meas, v)
@@ -167,7 +167,7 @@ def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_vel
                         dt, config, None if comps is None else (comps, None), obstacle_velocity,
                         state.qdot, orientation=(state.goal_orientation, state.orientation0)
                         if tracked else None, odmp=odmp)
-    dist = None if mconfig is None else _distances(_Known(arm, kin.capsules), q, obs, base,
+    dist = None if mconfig is None else monitor_distances(_Known(arm, kin.capsules), q, obs, base,
                                                     mconfig)
     shape = new.v.shape
     out = ControllerState(new.s, jnp.broadcast_to(state.x0, shape), new.v,
@@ -178,7 +178,7 @@ def _step(arm, dmp: DMP, g: Gains, state: ControllerState, q, qd, goal, goal_vel
 
 
 class _Known:
-    """The arm interface of `monitor._distances` at capsules computed already (the monitor's
+    """The arm interface of `monitor.monitor_distances` at capsules computed already (the monitor's
     maths on the step's own FK: one FK a step, not two)."""
 
     def __init__(self, arm, capsules: Capsule):
@@ -207,7 +207,7 @@ def controller_state(arm, dmp: DMP, q0, goal, base=None,
     (..., A, dof), rad, within the position limits); base None or (..., A, 4, 4);
     goal_orientation: None, or (..., A, 4) quaternions (w, x, y, z): the pose is tracked
     (an orientation DMP from the end effector's orientation at q0; see `rollout`)."""
-    q0, base = _check_arm_inputs(arm, q0, base)
+    q0, base = check_arm_inputs(arm, q0, base)
     dtype = _checks.float_dtype(q0)
     q0 = _checks.as_float_array("q0", q0, dtype)
     goal = _checks.check_finite("goal", _checks.as_float_array("goal", goal, dtype))
@@ -267,8 +267,8 @@ def controller_step(arm, dmp: DMP, gains: Gains, state: ControllerState, q, qd, 
     if not isinstance(gains, Gains):
         raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
     joint = _check_space(arm, dmp, config)
-    _check_obstacles(obstacles)
-    q, base = _check_arm_inputs(arm, q, base)
+    check_obstacles(obstacles)
+    q, base = check_arm_inputs(arm, q, base)
     dtype = _checks.float_dtype(q)
     if qd is not None:
         qd = _checks.check_finite("qd", _checks.as_float_array("qd", qd, dtype))

@@ -133,7 +133,7 @@ def _basis(n_basis: int, alpha, overlap, dtype):
     return centres, widths
 
 
-def _check_form(form, n_basis) -> int:
+def check_form(form, n_basis) -> int:
     if not isinstance(form, str):
         raise TypeError(f"form: expected one of {DMP_FORMS}, got {type(form).__name__}")
     if form not in DMP_FORMS:
@@ -169,11 +169,11 @@ def _as_dtype(dtype):
     return jnp.dtype(jnp.result_type(float)) if dt is None else dt
 
 
-def _as_dmp(dmp, dtype) -> DMP:
+def as_dmp(dmp, dtype) -> DMP:
     """Validates a DMP and casts its arrays to `dtype` (the dtype of the state)."""
     if not isinstance(dmp, DMP):
         raise TypeError(f"dmp: expected a jaxdmp.DMP, got {type(dmp).__name__}")
-    _check_form(dmp.form, dmp.n_basis)
+    check_form(dmp.form, dmp.n_basis)
     f = {k.name: _checks.as_float_array(f"dmp.{k.name}", getattr(dmp, k.name), dtype)
          for k in dataclasses.fields(DMP) if k.name not in ("form", "n_basis")}
     if f["weights"].ndim < 2 or f["weights"].shape[-1] != dmp.n_basis \
@@ -190,14 +190,14 @@ def _as_dmp(dmp, dtype) -> DMP:
     return DMP(**f, form=dmp.form, n_basis=dmp.n_basis)
 
 
-def _check_overlap(overlap) -> float:
+def check_overlap(overlap) -> float:
     overlap = _checks.as_scalar("overlap", overlap)
     if not 0.0 < overlap < 1.0:
         raise ValueError(f"overlap: expected a value in (0, 1), got {overlap}")
     return overlap
 
 
-def _batch_shape(dmp: DMP, *shapes) -> tuple[int, ...]:
+def dmp_batch_shape(dmp: DMP, *shapes) -> tuple[int, ...]:
     """Broadcast batch shape of a DMP's arrays and of state-like shapes: `shapes` are batch
     shapes, or (name, batch shape) pairs so that a clash names both arguments."""
     lead = lambda a, k: tuple(jnp.shape(a))[: max(0, jnp.ndim(a) - k)]  # noqa: E731
@@ -220,7 +220,7 @@ def _position(name, x, dim, dtype):
 # --------------------------------------------------------------------------------- kernels
 
 
-def _forcing(dmp: DMP, s):
+def forcing_kernel(dmp: DMP, s):
     """f(s) (..., dim). Normalised RBFs as a softmax of -h (s - c)^2: the shift by the largest
     exponent leaves psi_i / sum psi unchanged and keeps the denominator >= 1, so the division
     can never be 0/0 (where every psi_i underflows the shifted form is the continuous limit:
@@ -232,17 +232,17 @@ def _forcing(dmp: DMP, s):
     return s[..., None] * jnp.sum(dmp.weights * act[..., None, :], axis=-1)
 
 
-def _acceleration(dmp: DMP, state: DMPState, goal, x0, coupling):
+def dmp_acceleration_kernel(dmp: DMP, state: DMPState, goal, x0, coupling):
     x, v, s = state
     tau_x = jnp.expand_dims(dmp.tau, -1)
     bracket = dmp.K * (goal - x) - dmp.D * v + coupling
     if dmp.form == "hoffmann":
-        bracket = bracket + dmp.K * (_forcing(dmp, s) - (goal - x0) * s[..., None])
+        bracket = bracket + dmp.K * (forcing_kernel(dmp, s) - (goal - x0) * s[..., None])
     return v / tau_x, bracket / tau_x, -dmp.alpha * s / dmp.tau
 
 
-def _step(dmp: DMP, state: DMPState, goal, x0, dt, coupling):
-    _, vdot, _ = _acceleration(dmp, state, goal, x0, coupling)
+def dmp_step_kernel(dmp: DMP, state: DMPState, goal, x0, dt, coupling):
+    _, vdot, _ = dmp_acceleration_kernel(dmp, state, goal, x0, coupling)
     v = state.v + dt * vdot
     x = state.x + dt * v / jnp.expand_dims(dmp.tau, -1)
     s = state.s * jnp.exp(-dmp.alpha * dt / dmp.tau)
@@ -251,8 +251,8 @@ def _step(dmp: DMP, state: DMPState, goal, x0, dt, coupling):
 
 def _rollout(dmp, x0, goal, dt, v0, s0, x_start, steps, moving, coupling_fn):
     goal_shape = goal.shape[1:] if moving else goal.shape
-    batch = _batch_shape(dmp, x0.shape[:-1], goal_shape[:-1], v0.shape[:-1], s0.shape,
-                         x_start.shape[:-1])
+    batch = dmp_batch_shape(dmp, x0.shape[:-1], goal_shape[:-1], v0.shape[:-1], s0.shape,
+                            x_start.shape[:-1])
     dim = x0.shape[-1]
     init = DMPState(jnp.broadcast_to(x0, (*batch, dim)), jnp.broadcast_to(v0, (*batch, dim)),
                     jnp.broadcast_to(s0, batch))
@@ -260,7 +260,7 @@ def _rollout(dmp, x0, goal, dt, v0, s0, x_start, steps, moving, coupling_fn):
     def body(state, g):
         g = goal if g is None else g
         coupling = 0.0 if coupling_fn is None else coupling_fn(state.x, state.v)
-        new = _step(dmp, state, g, x_start, dt, coupling)
+        new = dmp_step_kernel(dmp, state, g, x_start, dt, coupling)
         return new, new
 
     _, traj = jax.lax.scan(body, init, goal if moving else None, length=steps)
@@ -278,12 +278,12 @@ def _imitate(demo, dt, K, D, alpha, overlap, regularization, n_basis, form, meth
     x0, goal = demo[..., :1, :], demo[..., -1:, :]
     f_target = ((tau**2 * xdd + D * tau * xd) / K - (goal - demo)
                 + (goal - x0) * s[..., None])  # (..., T, dim)
-    weights, centres, widths = _fit_weights(f_target, s, alpha, overlap, regularization,
-                                            n_basis, method)
+    weights, centres, widths = fit_weights(f_target, s, alpha, overlap, regularization,
+                                           n_basis, method)
     return DMP(K, D, alpha, tau, weights, centres, widths, form=form, n_basis=n_basis)
 
 
-def _fit_weights(f_target, s, alpha, overlap, regularization, n_basis, method):
+def fit_weights(f_target, s, alpha, overlap, regularization, n_basis, method):
     """Forcing-term weights (..., dim, n_basis) fitted to targets f_target (..., T, dim) at
     phases s (..., T), with the basis (centres, widths) of `_basis`; see `imitate` for the
     two methods. Shared by `imitate` and `jaxdmp.orientation.imitate_orientation`."""
@@ -313,9 +313,9 @@ def _fit_weights(f_target, s, alpha, overlap, regularization, n_basis, method):
     return weights, centres, widths
 
 
-_forcing_jit = jax.jit(_forcing)
-_acceleration_jit = jax.jit(_acceleration)
-_step_jit = jax.jit(_step)
+_forcing_jit = jax.jit(forcing_kernel)
+_acceleration_jit = jax.jit(dmp_acceleration_kernel)
+_step_jit = jax.jit(dmp_step_kernel)
 _rollout_jit = jax.jit(_rollout, static_argnames=("steps", "moving", "coupling_fn"))
 _imitate_jit = jax.jit(_imitate, static_argnames=("n_basis", "form", "method"))
 
@@ -340,8 +340,8 @@ def dmp_params(dim: int = 3, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None
         dtype: floating dtype of the arrays; None for JAX's default float.
     """
     dim = _checks.as_int("dim", dim, minimum=1)
-    n_basis = _check_form(form, n_basis)
-    overlap = _check_overlap(overlap)
+    n_basis = check_form(form, n_basis)
+    overlap = check_overlap(overlap)
     dtype = _as_dtype(dtype)
     K = _checks.check_nonnegative("K", _checks.as_float_array("K", K, dtype))
     D = 2.0 * jnp.sqrt(K) if D is None else _checks.as_float_array("D", D, dtype)
@@ -361,8 +361,8 @@ def dmp_params(dim: int = 3, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None
         raise ValueError(f"weights: expected shape (..., {dim}, {n_basis}), "
                          f"got {tuple(weights.shape)}")
     centres, widths = _basis(n_basis, alpha, overlap, dtype)
-    return _as_dmp(DMP(K, D, alpha, tau, weights, centres, widths, form=form, n_basis=n_basis),
-                   dtype)
+    return as_dmp(DMP(K, D, alpha, tau, weights, centres, widths, form=form, n_basis=n_basis),
+                  dtype)
 
 
 def phase(t, alpha=ALPHA_DEFAULT, tau=1.0):
@@ -383,7 +383,7 @@ def forcing(dmp: DMP, s) -> jax.Array:
 
     Computed for either form (the simplified form does not use it)."""
     s = _checks.check_finite("s", _checks.as_float_array("s", s))
-    return _forcing_jit(_as_dmp(dmp, s.dtype), s)
+    return _forcing_jit(as_dmp(dmp, s.dtype), s)
 
 
 def _prepare(dmp, state, goal, x0, coupling):
@@ -392,7 +392,7 @@ def _prepare(dmp, state, goal, x0, coupling):
     dtype = _checks.float_dtype(_checks.as_float_array("state.x", state.x),
                                 _checks.as_float_array("state.v", state.v),
                                 _checks.as_float_array("goal", goal))
-    dmp = _as_dmp(dmp, dtype)
+    dmp = as_dmp(dmp, dtype)
     dim = dmp.dim
     x = _position("state.x", state.x, dim, dtype)
     v = _position("state.v", state.v, dim, dtype)
@@ -407,9 +407,9 @@ def _prepare(dmp, state, goal, x0, coupling):
                                     _checks.as_float_array("coupling", coupling, dtype))
     if coupling.ndim:
         _checks.check_last_axis("coupling", coupling, dim)
-    _batch_shape(dmp, ("state.x", x.shape[:-1]), ("state.v", v.shape[:-1]),
-                 ("state.s", s.shape), ("goal", goal.shape[:-1]), ("x0", x0.shape[:-1]),
-                 ("coupling", coupling.shape[:-1]))
+    dmp_batch_shape(dmp, ("state.x", x.shape[:-1]), ("state.v", v.shape[:-1]),
+                    ("state.s", s.shape), ("goal", goal.shape[:-1]), ("x0", x0.shape[:-1]),
+                    ("coupling", coupling.shape[:-1]))
     return dmp, DMPState(x, v, s), goal, x0, coupling
 
 
@@ -468,7 +468,7 @@ def dmp_rollout(dmp: DMP, x0, goal, dt, steps: int, *, v0=None, s0=None, x_start
         raise TypeError("coupling_fn: expected a callable (x, v) -> coupling or None")
     dtype = _checks.float_dtype(_checks.as_float_array("x0", x0),
                                 _checks.as_float_array("goal", goal))
-    dmp = _as_dmp(dmp, dtype)
+    dmp = as_dmp(dmp, dtype)
     dim = dmp.dim
     x0 = _position("x0", x0, dim, dtype)
     x_start = x0 if x_start is None else _position("x_start", x_start, dim, dtype)
@@ -483,9 +483,9 @@ def dmp_rollout(dmp: DMP, x0, goal, dt, steps: int, *, v0=None, s0=None, x_start
     dt = _checks.as_scalar("dt", dt, positive=True)
     check_stable(dmp, dt)
     dt = jnp.asarray(dt, dtype)
-    _batch_shape(dmp, ("x0", x0.shape[:-1]),
-                 ("goal", (goal.shape[1:] if moving else goal.shape)[:-1]),
-                 ("v0", v0.shape[:-1]), ("s0", s0.shape), ("x_start", x_start.shape[:-1]))
+    dmp_batch_shape(dmp, ("x0", x0.shape[:-1]),
+                    ("goal", (goal.shape[1:] if moving else goal.shape)[:-1]),
+                    ("v0", v0.shape[:-1]), ("s0", s0.shape), ("x_start", x_start.shape[:-1]))
     return _rollout_jit(dmp, x0, goal, dt, v0, s0, x_start, steps=int(steps), moving=moving,
                         coupling_fn=coupling_fn)
 
@@ -518,11 +518,11 @@ def imitate(demo, dt, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None,
         DMP with tau = (T - 1) dt; reproduce with `dmp_rollout(dmp, x0, goal, dt, T - 1)` for
         any new start x0 and goal.
     """
-    n_basis = _check_form(form, n_basis)
+    n_basis = check_form(form, n_basis)
     if form != "hoffmann":
         raise ValueError("form: imitate needs 'hoffmann' (the simplified form has no forcing "
                          "term to learn)")
-    overlap = _check_overlap(overlap)
+    overlap = check_overlap(overlap)
     if method not in ("lwr", "least_squares"):
         raise ValueError(f"method: expected 'lwr' or 'least_squares', got {method!r}")
     regularization = _checks.as_scalar("regularization", regularization, nonnegative=True)

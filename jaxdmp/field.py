@@ -110,7 +110,7 @@ def _steering_components(x, v, pts, gamma, beta, decay, mask, by_adds=False):
     """The kernel on component arrays (XLA on CPU vectorises these far better than (..., 3)
     arrays): x, v tuples of n arrays (...); pts a tuple of n arrays (..., O); gamma, beta,
     decay (...) or scalars (decay may be None); mask (..., O) or None; `by_adds` as in
-    `_steering_toward`. Returns a tuple of n arrays (...)."""
+    `steering_toward`. Returns a tuple of n arrays (...)."""
     n = len(x)
     tiny = tiny_length(jnp.result_type(x[0]))
     a = tuple(pts[i] - x[i][..., None] for i in range(n))
@@ -118,11 +118,11 @@ def _steering_components(x, v, pts, gamma, beta, decay, mask, by_adds=False):
     has_a = aa > tiny * tiny
     inv_dist = guarded_rsqrt(aa, has_a)
     ah = tuple(c * inv_dist for c in a)  # unit(a); phi and the direction are scale-free
-    return _steering_toward(v, ah, aa * inv_dist, has_a, gamma, beta, decay, mask, by_adds)
+    return steering_toward(v, ah, aa * inv_dist, has_a, gamma, beta, decay, mask, by_adds)
 
 
-def _steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False,
-                     turn=None):
+def steering_toward(v, ah, dist, has_a, gamma, beta, decay, mask, by_adds=False,
+                    turn=None):
     """The kernel from the unit directions `ah` (n-tuple of (..., O)) from x to the obstacle
     points, their distances `dist` (..., O) and `has_a` (False where a point is at x), for
     callers that already have them (the point DMP gets them from its closest-point

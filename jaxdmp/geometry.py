@@ -63,7 +63,7 @@ class Capsule:
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
-        return _batch_shape(self)
+        return capsule_batch_shape(self)
 
     @property
     def dtype(self):
@@ -84,7 +84,7 @@ class Capsule:
         idx = index if isinstance(index, tuple) else (index,)
         # An Ellipsis would otherwise reach the xyz axis of the endpoints.
         pidx = (*idx, slice(None)) if any(i is Ellipsis for i in idx) else index
-        shape = _batch_shape(self)
+        shape = capsule_batch_shape(self)
         a = jnp.broadcast_to(jnp.asarray(self.a), (*shape, 3))
         b = jnp.broadcast_to(jnp.asarray(self.b), (*shape, 3))
         return Capsule(a[pidx], b[pidx], jnp.broadcast_to(jnp.asarray(self.radius), shape)[index])
@@ -173,7 +173,7 @@ def as_capsule(c, name: str = "capsule") -> Capsule:
     return Capsule(a, b, r)
 
 
-def _batch_shape(c: Capsule) -> tuple[int, ...]:
+def capsule_batch_shape(c: Capsule) -> tuple[int, ...]:
     return _checks.broadcast_batch("capsule fields", np.shape(c.a)[:-1], np.shape(c.b)[:-1],
                                    np.shape(c.radius))
 
@@ -183,7 +183,7 @@ def _prepare(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
     dtype = _checks.float_dtype(x.a, x.b, x.radius, y.a, y.b, y.radius)
 
     def fix(c):
-        shape = _batch_shape(c)
+        shape = capsule_batch_shape(c)
         return Capsule(jnp.broadcast_to(jnp.asarray(c.a, dtype), (*shape, 3)),
                        jnp.broadcast_to(jnp.asarray(c.b, dtype), (*shape, 3)),
                        jnp.broadcast_to(jnp.asarray(c.radius, dtype), shape))
@@ -308,18 +308,18 @@ def _magnitude(p1, d1, p2, d2):
     return _max_abs(p1) + _max_abs(p2) + _max_abs(d1) + _max_abs(d2)
 
 
-def _separation(x: Capsule, y: Capsule) -> Separation:
-    return _stacked(_separation_components(
+def separation_kernel(x: Capsule, y: Capsule) -> Separation:
+    return stacked_separation(separation_components(
         split(x.a), split(x.b), x.radius, split(y.a), split(y.b), y.radius))
 
 
-def _stacked(sep) -> Separation:
+def stacked_separation(sep) -> Separation:
     """(distance, px, py, n) with 3-tuples of components -> Separation of (..., 3) arrays."""
     d, px, py, n = sep
     return Separation(d, stack(px), stack(py), stack(n))
 
 
-def _separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
+def separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
     """The separation kernel on component arrays: endpoints as 3-tuples of (...), radii (...).
     Returns (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple).
 
@@ -368,7 +368,7 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     The lean form of `_segment_params`: the interior candidate alone, with the parallel
     branch only where den is in rounding noise (exact for parallel segments). For nearly
     parallel segments the value may exceed the true distance by ~eps / angle (a valid pair
-    either way); the winner is then recomputed exactly by `_separation`.
+    either way); the winner is then recomputed exactly by `separation_kernel`.
     """
     tiny_sq = tiny_length(x.dtype) ** 2
     p1, q1 = split(x.a), split(x.b)
@@ -384,7 +384,7 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     return jnp.sqrt(dot(gap, gap)) - x.radius - y.radius
 
 
-def _inverse_length_sq(d):
+def inverse_length_sq(d):
     """1 / (d.d) for axes d (3-tuple of arrays), 0 for a sphere's zero axis (t = 0)."""
     dd = dot(d, d)
     deg = dd <= tiny_length(jnp.result_type(d[0])) ** 2
@@ -398,7 +398,7 @@ def _off_axis(w, d, inv_dd):
     return t, tuple(w[i] - t * d[i] for i in range(3))
 
 
-def _point_axis(x, a, d, inv_dd=None):
+def project_onto_axis(x, a, d, inv_dd=None):
     """Projection of points x (3-tuple of (...)) onto capsule axes a + t d, t in [0, 1]
     (3-tuples of (..., O)). Returns (axis points, gap = x - axis point, |gap|^2,
     1 / |gap| or 0 where the gap is below the tiny length), the components 3-tuples of
@@ -406,14 +406,14 @@ def _point_axis(x, a, d, inv_dd=None):
     (a static world computes it once, outside the time loop)."""
     tiny_sq = tiny_length(jnp.result_type(x[0])) ** 2
     w = tuple(x[i][..., None] - a[i] for i in range(3))
-    t, gap = _off_axis(w, d, _inverse_length_sq(d) if inv_dd is None else inv_dd)
+    t, gap = _off_axis(w, d, inverse_length_sq(d) if inv_dd is None else inv_dd)
     gg = dot(gap, gap)
     ok = gg > tiny_sq
     inv = guarded_rsqrt(gg, ok)
     return tuple(a[i] + t * d[i] for i in range(3)), gap, gg, inv
 
 
-def _argmin_last(d, payload=None):
+def argmin_last(d, payload=None):
     """(argmin, min) over the last axis by a pairwise tournament of elementwise selects;
     with `payload` (a tuple of arrays of d's shape), also the payload's values at the
     argmin: (argmin, min, payload tuple).
@@ -447,18 +447,18 @@ def _argmin_last(d, payload=None):
     return idx[..., 0], d[..., 0], tuple(v[..., 0] for v in pay)
 
 
-CHUNKED_ARGMIN = 4096  # entries from which `_argmin_last` takes the chunked path
+CHUNKED_ARGMIN = 4096  # entries from which `argmin_last` takes the chunked path
 ARGMIN_CHUNK = 128  # its chunk length (the fastest of 64 - 1024 at 1e5 points, 2 cores)
 
 
 def _chunked_argmin_last(d, payload=None):
-    """`_argmin_last` for long axes (see there): chunk minima, then the tournament twice."""
+    """`argmin_last` for long axes (see there): chunk minima, then the tournament twice."""
     n, c = d.shape[-1], ARGMIN_CHUNK
     k = -(-n // c)
     blocks = jnp.pad(d, [(0, 0)] * (d.ndim - 1) + [(0, k * c - n)],
                      constant_values=jnp.inf).reshape(*d.shape[:-1], k, c)
-    j, _ = _argmin_last(jnp.min(blocks, axis=-1))  # the first chunk holding the minimum
-    i, d_min = _argmin_last(jnp.take_along_axis(blocks, j[..., None, None], axis=-2)[..., 0, :])
+    j, _ = argmin_last(jnp.min(blocks, axis=-1))  # the first chunk holding the minimum
+    i, d_min = argmin_last(jnp.take_along_axis(blocks, j[..., None, None], axis=-2)[..., 0, :])
     index = j * c + i
     if payload is None:
         return index, d_min
@@ -467,21 +467,21 @@ def _chunked_argmin_last(d, payload=None):
         for v in payload)
 
 
-def _expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
+def expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
     """x (..., N), y (..., M) -> x (..., N, 1), y (..., 1, M)."""
     xe = jax.tree.map(lambda v, k: jnp.expand_dims(v, k), x, Capsule(-2, -2, -1))
     ye = jax.tree.map(lambda v, k: jnp.expand_dims(v, k), y, Capsule(-3, -3, -2))
     return xe, ye
 
 
-def _nearest(x: Capsule, y: Capsule, mask, spheres: bool = False) -> Nearest:
-    index, valid, sep = _nearest_components(x, y, mask, spheres)
-    return Nearest(index, _stacked(sep), valid)
+def nearest_kernel(x: Capsule, y: Capsule, mask, spheres: bool = False) -> Nearest:
+    index, valid, sep = nearest_components(x, y, mask, spheres)
+    return Nearest(index, stacked_separation(sep), valid)
 
 
-def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_parts=None,
-                        selection=None):
-    """`_nearest` with the winners' separations left as component arrays: (index, valid,
+def nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_parts=None,
+                       selection=None):
+    """`nearest_kernel` with the winners' separations left as component arrays: (index, valid,
     (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple)).
 
     `spheres` (static): every capsule of y is a sphere (a == b; `Obstacles.spheres`), so the
@@ -489,50 +489,50 @@ def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_p
     `x_parts`: None, or x's endpoints (a, b) as 3-tuples of component arrays, which the
     exact separations then read (x is still read by the selection, without derivatives):
     a caller that differentiates through x gets its cotangents as components (no pads).
-    `selection` (spheres only): `_sphere_selection(x, y, mask)`, computed by the caller."""
+    `selection` (spheres only): `sphere_selection(x, y, mask)`, computed by the caller."""
     if spheres:
         return _nearest_spheres(x, y, mask, x_parts, selection)
-    index, valid, win = _nearest_candidates(x, y, mask)
+    index, valid, win = nearest_candidates(x, y, mask)
     lead, n_x = index.shape[:-1], x.radius.shape[-1]
     if x_parts is None:
-        xp = _unpacked(jnp.broadcast_to(_packed(x), (*lead, n_x, 7)))
+        xp = unpack_capsules(jnp.broadcast_to(pack_capsules(x), (*lead, n_x, 7)))
     else:
         shape = (*lead, n_x)
         xp = (*(tuple(jnp.broadcast_to(v, shape) for v in e) for e in x_parts),
               jnp.broadcast_to(x.radius, shape))
-    d, px, py, n = _separation_components(*xp, *_unpacked(win))
+    d, px, py, n = separation_components(*xp, *unpack_capsules(win))
     d = jnp.where(valid, d, jnp.asarray(NO_CONTACT, d.dtype))
     return index, valid, (d, px, py, n)
 
 
-def _packed(c: Capsule) -> jax.Array:
+def pack_capsules(c: Capsule) -> jax.Array:
     """Capsule (...) -> (..., 7) rows [a, b, radius]: one array to gather or concatenate
     (per-component gathers and concatenations each become a kernel of their own)."""
     return jnp.concatenate([c.a, c.b, c.radius[..., None]], axis=-1)
 
 
-def _unpacked(p):
+def unpack_capsules(p):
     """(..., 7) rows -> (a 3-tuple, b 3-tuple, radius) of component arrays (...)."""
     return (tuple(p[..., i] for i in range(3)), tuple(p[..., 3 + i] for i in range(3)),
             p[..., 6])
 
 
-def _nearest_candidates(x: Capsule, y: Capsule, mask):
-    """The selection half of `_nearest`: per x capsule the index of the nearest y (values
+def nearest_candidates(x: Capsule, y: Capsule, mask):
+    """The selection half of `nearest_kernel`: per x capsule the index of the nearest y (values
     only, never differentiated), whether one exists, and the winning y capsules packed as
-    (..., N, 7) rows (see `_packed`).
+    (..., N, 7) rows (see `pack_capsules`).
 
     Split out so that a caller can run the exact recompute of the winners in one kernel
     with other pairs (the monitor adds the self-collision pairs)."""
-    xe, ye = _expand_pairs(x, y)
+    xe, ye = expand_pairs(x, y)
     d_all = jax.lax.stop_gradient(_pair_distance(xe, ye))  # (..., N, M)
     if mask is not None:
         d_all = jnp.where(mask, d_all, jnp.inf)
-    index, d_min = _argmin_last(d_all)  # (..., N)
+    index, d_min = argmin_last(d_all)  # (..., N)
     valid = jnp.isfinite(d_min)
     # One packed gather: each consumer of `index` would otherwise get its own copy of the
     # all-pairs kernel.
-    packed = _packed(y)  # (..., M, 7)
+    packed = pack_capsules(y)  # (..., M, 7)
     packed = jnp.broadcast_to(packed, (*index.shape[:-1], *packed.shape[-2:]))
     return index, valid, jnp.take_along_axis(packed, index[..., None], axis=-2)
 
@@ -545,7 +545,7 @@ def _sphere_primal(p1, q1, r1, c, r2):
     eps = jnp.finfo(dtype).eps
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     w = tuple(c[i] - p1[i] for i in range(3))
-    inv_dd = _inverse_length_sq(d1)
+    inv_dd = inverse_length_sq(d1)
     s, diff = _off_axis(w, d1, inv_dd)  # diff: axis point of x -> centre
     vv = dot(diff, diff)
     floor_sq = jnp.maximum((64.0 * eps * (_max_abs(p1) + _max_abs(c) + _max_abs(d1))) ** 2,
@@ -565,7 +565,7 @@ def _sphere_primal(p1, q1, r1, c, r2):
 
 @jax.custom_jvp
 def _sphere_separation_components(p1, q1, r1, c, r2):
-    """`_separation_components` for a sphere y (centre c 3-tuple, radius r2): the same
+    """`separation_components` for a sphere y (centre c 3-tuple, radius r2): the same
     results (the general kernel with q2 = p2 reduces to this projection) at a fraction of
     the cost. Returns (distance, point_x, point_y, normal).
 
@@ -612,7 +612,7 @@ def _sphere_separation_jvp(primals, tangents):
 _sphere_separation_components.defjvp(_sphere_separation_jvp, symbolic_zeros=True)
 
 
-def _sphere_selection(x: Capsule, y: Capsule, mask):
+def sphere_selection(x: Capsule, y: Capsule, mask):
     """The selection half of `_nearest_spheres`: per x capsule the index of the nearest
     sphere of y (values only: x is not differentiated), whether one exists, and the
     winners' centres and radii (3-tuple + 1 of (..., N), differentiable in y)."""
@@ -620,26 +620,26 @@ def _sphere_selection(x: Capsule, y: Capsule, mask):
     p = tuple(v[..., :, None] for v in split(x.a))  # (..., N, 1)
     d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
     c = tuple(v[..., None, :] for v in split(y.a))  # (..., 1, M)
-    _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, _inverse_length_sq(d))
+    _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, inverse_length_sq(d))
     # x's radius is the same for every candidate of a row: left out of the comparison.
     d_all = sg(jnp.sqrt(dot(g, g)) - y.radius[..., None, :])
     if mask is not None:
         d_all = jnp.where(mask, d_all, jnp.inf)
     rows = tuple(jnp.broadcast_to(v[..., None, :], d_all.shape)
                  for v in (*split(y.a), y.radius))
-    index, d_min, win = _argmin_last(d_all, rows)  # (..., N)
+    index, d_min, win = argmin_last(d_all, rows)  # (..., N)
     # Each read by several kernels: computed once (forward -10% with the two below).
     valid = jnp.isfinite(materialize(d_min))
     return index, valid, tuple(materialize(v) for v in win)
 
 
 def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None, selection=None):
-    """`_nearest_components` for spheres y (..., M): the nearest by point-segment distances
+    """`nearest_components` for spheres y (..., M): the nearest by point-segment distances
     (~4x cheaper than the segment-segment kernel), the winners' centres and radii carried
     through the argmin tournament (a one-hot product or a gather cost more than the whole
     selection), and their exact separations by `_sphere_separation_components`.
-    `selection`: `_sphere_selection(x, y, mask)`, when the caller has it."""
-    index, valid, win = _sphere_selection(x, y, mask) if selection is None else selection
+    `selection`: `sphere_selection(x, y, mask)`, when the caller has it."""
+    index, valid, win = sphere_selection(x, y, mask) if selection is None else selection
     p1, q1 = (split(x.a), split(x.b)) if x_parts is None else x_parts
     shape = jnp.broadcast_shapes(x.radius.shape, index.shape)
     p1, q1 = (tuple(jnp.broadcast_to(v, shape) for v in e) for e in (p1, q1))
@@ -662,7 +662,7 @@ def _power_of_two(m):
 
 
 def _scaled_separation(x: Capsule, y: Capsule) -> Separation:
-    """`_separation` at any finite magnitude: each pair is scaled by a power of two (exact,
+    """`separation_kernel` at any finite magnitude: each pair is scaled by a power of two (exact,
     so the results are the kernel's own wherever nothing overflows) that brings its largest
     coordinate or radius into [1, 2) before the kernel squares anything, and scaled back.
     Without it, float32 gaps beyond ~1e19 m overflowed |gap|^2 (distance inf, a fallback
@@ -674,17 +674,17 @@ def _scaled_separation(x: Capsule, y: Capsule) -> Separation:
     up, down = _power_of_two(jax.lax.stop_gradient(big))
     scaled = lambda c: Capsule(c.a * down[..., None], c.b * down[..., None],  # noqa: E731
                                c.radius * down)
-    d, px, py, n = _separation(scaled(x), scaled(y))
+    d, px, py, n = separation_kernel(scaled(x), scaled(y))
     return Separation(d * up, px * up[..., None], py * up[..., None], n)
 
 
 _separation_jit = jax.jit(lambda x, y: _scaled_separation(*_prepare(x, y)))
-_pairwise_jit = jax.jit(lambda x, y: _scaled_separation(*_expand_pairs(*_prepare(x, y))))
-_nearest_jit = jax.jit(lambda x, y, mask, spheres: _nearest(*_prepare(x, y), mask, spheres),
+_pairwise_jit = jax.jit(lambda x, y: _scaled_separation(*expand_pairs(*_prepare(x, y))))
+_nearest_jit = jax.jit(lambda x, y, mask, spheres: nearest_kernel(*_prepare(x, y), mask, spheres),
                        static_argnums=3)
 
 
-def _all_spheres(c: Capsule) -> bool:
+def all_spheres(c: Capsule) -> bool:
     """True when every capsule of c is concretely a sphere (a == b)."""
     return (_checks.is_concrete(c.a) and _checks.is_concrete(c.b)
             and bool(np.array_equal(np.asarray(c.a), np.asarray(c.b))))
@@ -705,7 +705,7 @@ def separation(x: Capsule, y: Capsule) -> Separation:
         surfaces, and the unit `normal` (..., 3) from x towards y.
     """
     x, y = as_capsule(x, "x"), as_capsule(y, "y")
-    bx, by = _batch_shape(x), _batch_shape(y)
+    bx, by = capsule_batch_shape(x), capsule_batch_shape(y)
     if bx != by:
         _checks.broadcast_named(("x", bx), ("y", by))
     return _separation_jit(x, y)
@@ -713,7 +713,7 @@ def separation(x: Capsule, y: Capsule) -> Separation:
 
 def _check_sets(x, y):
     x, y = as_capsule(x, "x"), as_capsule(y, "y")
-    bx, by = _batch_shape(x), _batch_shape(y)
+    bx, by = capsule_batch_shape(x), capsule_batch_shape(y)
     for name, shape in (("x", bx), ("y", by)):
         if not shape:
             raise ValueError(f"{name}: needs a set axis (x (..., N) and y (..., M)), got a "
@@ -743,7 +743,7 @@ def nearest(x: Capsule, y: Capsule, mask=None) -> Nearest:
         or an empty y, M = 0) have distance NO_CONTACT, valid False and index 0.
     """
     x, y = _check_sets(x, y)
-    bx, by = _batch_shape(x), _batch_shape(y)
+    bx, by = capsule_batch_shape(x), capsule_batch_shape(y)
     if mask is not None:
         mask = _checks.as_array("mask", mask)
         if np.ndim(mask) == 0 or mask.dtype != np.bool_:
@@ -759,4 +759,4 @@ def nearest(x: Capsule, y: Capsule, mask=None) -> Nearest:
         y = Capsule(zero[..., None].repeat(3, -1), zero[..., None].repeat(3, -1), zero)
         mask = np.zeros((1,), bool)
     # Spheres for y (known here, from concrete values): the point-segment kernels.
-    return _nearest_jit(x, y, mask, _all_spheres(y))
+    return _nearest_jit(x, y, mask, all_spheres(y))

@@ -8,7 +8,7 @@ the unit `axes[f]`, expressed in the frame itself (URDF conventions). Units: met
 Speed notes (XLA on CPU; benchmarks/fk.py measures them). XLA fuses producers into every
 consumer, duplicating them: a chain written as one unrolled elementwise expression recomputes
 the chain's prefix for every output entry (and takes ~15 s to compile), a chain of 4x4 matmuls
-becomes many small batched dots. So `_fk`
+becomes many small batched dots. So `chain_fk`
 - computes sin/cos once per joint, with a polynomial in float32 (XLA's float32 sin/cos cost
   ~10 ns an element on CPU, `_sincos` ~0.5 ns, within 1.2e-7 of the true value);
 - writes each joint's local transform as A0 + cos(q) Ac + sin(q) As + d Ad with per-frame
@@ -202,8 +202,9 @@ class Chain:
         # NumPy arrays (of JAX's default precision): building a model starts no JAX backend,
         # so `jaxdmp.synchronous_dispatch()` may still follow it.
         return cls(
-            origins=_host(origins), axes=_host(axes), lower=_host(lo), upper=_host(hi),
-            limited=_host(limited), velocity=_host(vel),
+            origins=host_constant(origins), axes=host_constant(axes), lower=host_constant(lo),
+            upper=host_constant(hi),
+            limited=host_constant(limited), velocity=host_constant(vel),
             frame_names=frame_names, joint_names=joint_names, joint_types=joint_types,
             parents=parents, q_index=q_index,
         )
@@ -361,7 +362,7 @@ def _joint_values(chain: Chain, q):
     return c, s, jnp.stack(disp)
 
 
-def _fk(chain: Chain, q, base, out=None, components: bool = False, unroll: bool = False):
+def chain_fk(chain: Chain, q, base, out=None, components: bool = False, unroll: bool = False):
     """q (..., dof), base None or (..., 4, 4) -> (..., F, 4, 4) world poses.
 
     `components` (static): return the poses' top three rows as nested lists [f][row][col]
@@ -412,7 +413,7 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
     frame below it by the twist dq_j [[z]x, o x z; 0, 0] (rotary) or [[0, z]; 0, 0]
     (prismatic): dT_f = Omega_f T_f with Omega_f the sum of the twists of the joints above f.
     A tangent of the base pose B adds dB P_f, with P_f the poses relative to the base.
-    `components`: primals and tangents as `_pose_components` lists (see `_fk`)."""
+    `components`: primals and tangents as `_pose_components` lists (see `chain_fk`)."""
     q, base, out = primals
     dq, dbase, _ = tangents
     zero = jax.custom_derivatives.SymbolicZero
@@ -439,14 +440,14 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
         # axis, and XLA:CPU runs small reduces as slow library calls (~2 ms a step at 1024
         # arms); products of components transpose to fused multiply-adds.
         dq = jnp.broadcast_to(dq, (*comps[0][0][0].shape, chain.dof))
-        axes = _concrete_or_array(chain.axes, dtype)
+        axes = concrete_or_array(chain.axes, dtype)
         p = lambda f, r, c: comps[f][r][c]  # noqa: E731
         w, u = [], []  # per joint: angular and linear parts of dq_j times its twist
         for f in movable:
             # Computed once, for its products with the twist (gradient -5% when added; within
             # the noise once the step ran on columns).
             dqj = materialize(dq[..., chain.q_index[f]], like=comps[f][0][3])
-            z = [_lincomb([p(f, i, k) for k in range(3)], axes[f])
+            z = [linear_combination([p(f, i, k) for k in range(3)], axes[f])
                  for i in range(3)]
             if chain.joint_types[f] in _ROTARY:
                 o = [p(f, i, 3) for i in range(3)]
@@ -485,22 +486,22 @@ def _fk_jvp(chain: Chain, primals, tangents, components: bool = False):
     return poses, d_poses
 
 
-def _host(x):
+def host_constant(x):
     """A concrete model constant as a NumPy array of JAX's default precision (float32 unless
     x64 is enabled, as `jnp.asarray` would make it), without starting a JAX backend."""
     x = np.asarray(x)
     return x.astype(jax.dtypes.canonicalize_dtype(x.dtype), copy=False)
 
 
-def _concrete_or_array(x, dtype=None):
+def concrete_or_array(x, dtype=None):
     """x as a NumPy array when concrete (its arithmetic then folds at trace time, and
-    `_lincomb` can skip its zeros), else as the traced array."""
+    `linear_combination` can skip its zeros), else as the traced array."""
     if _checks.is_concrete(x):
         return np.asarray(x) if dtype is None else np.asarray(x, dtype)
     return x if dtype is None else jnp.asarray(x, dtype)
 
 
-def _lincomb(values, coeffs):
+def linear_combination(values, coeffs):
     """sum_k values[k] * coeffs[k] for arrays and scalar coefficients. Concrete zero
     coefficients are skipped and unit ones not multiplied: XLA does not fold x * 0 (the
     Gen3's joint axes are all z, so two of every three terms vanish)."""
@@ -530,7 +531,7 @@ def _pose_components(poses):
 
 
 def _fk_components(chain: Chain, q, base, unroll: bool = False):
-    """The forward pass of `_fk(..., components=True)`: `_pose_components` lists.
+    """The forward pass of `chain_fk(..., components=True)`: `_pose_components` lists.
 
     A serial chain is one `lax.scan` over its frames whose carry is the parent's 12 pose
     components, (...) arrays; each component comes out as an (F, ...) array whose frame
@@ -581,7 +582,7 @@ def _fk_components(chain: Chain, q, base, unroll: bool = False):
 
 
 def _fk_loop(chain: Chain, q, base, out=None):
-    """The forward pass of `_fk`. One loop iteration per frame: read the parent's pose from
+    """The forward pass of `chain_fk`. One loop iteration per frame: read the parent's pose from
     the output buffer, multiply by the frame's local transform (built inline from cos/sin and
     the per-frame constants, as broadcast multiply-adds over 4x4 matrices: XLA vectorises
     these well), write it into the frame's slot. The loop boundary makes each frame's pose a
@@ -630,7 +631,7 @@ def _ancestor_mask(chain: Chain, frames: Sequence[int]) -> np.ndarray:
     return mask
 
 
-def _take_static(x, index, axis: int):
+def take_static(x, index, axis: int):
     """jnp.take with static indices as slices: a gather's transpose is a scatter-add, the
     slices' transposes are pads that fuse (XLA:CPU)."""
     axis = axis % x.ndim
@@ -641,12 +642,12 @@ def _take_static(x, index, axis: int):
                      axis=axis)
 
 
-def _jacobians(chain: Chain, poses, frames: Sequence[int], points):
+def geometric_jacobians(chain: Chain, poses, frames: Sequence[int], points):
     """Geometric Jacobians (..., K, 6, dof) of world points (..., K, 3) fixed on `frames`.
 
-    poses: (..., F, 4, 4) world poses from `_fk`. Column j is [z_j x (p - o_j); z_j] for a
+    poses: (..., F, 4, 4) world poses from `chain_fk`. Column j is [z_j x (p - o_j); z_j] for a
     rotary joint, [z_j; 0] for a prismatic one, zero for joints that do not move the frame.
-    (The controller takes its point Jacobians as columns: `_point_jacobian_columns`.)
+    (The controller takes its point Jacobians as columns: `point_jacobian_columns`.)
 
     Built point by point on (..., dof) components: the joint axes z_j and origins o_j are
     shared by the K points, and broadcasting them over a K axis would make their cotangents
@@ -658,9 +659,9 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points):
     points = tuple(points[..., i] for i in range(3))  # (..., K) each
     if movable.size == 0:
         return jnp.zeros((*points[0].shape, 6, 0), dtype)
-    axes = _concrete_or_array(chain.axes, dtype)  # (F, 3)
+    axes = concrete_or_array(chain.axes, dtype)  # (F, 3)
     # Written out (no reduce over an axis of 3: XLA:CPU makes that a library call).
-    joint_poses = _take_static(poses, movable, axis=-3)  # (..., dof, 4, 4)
+    joint_poses = take_static(poses, movable, axis=-3)  # (..., dof, 4, 4)
     z = [sum(joint_poses[..., i, k] * axes[movable, k] for k in range(3)) for i in range(3)]
     origin = [joint_poses[..., i, 3] for i in range(3)]  # (..., dof)
     rotary = np.asarray([chain.joint_types[f] in _ROTARY for f in movable])
@@ -691,8 +692,8 @@ def _jacobians(chain: Chain, poses, frames: Sequence[int], points):
     return jnp.stack([jnp.broadcast_to(x, shape) for x in per_point], axis=-3)
 
 
-def _point_jacobian_columns(chain: Chain, comps, frames: Sequence[int], points):
-    """The linear rows of `_jacobians` (point Jacobians) as columns of
+def point_jacobian_columns(chain: Chain, comps, frames: Sequence[int], points):
+    """The linear rows of `geometric_jacobians` (point Jacobians) as columns of
     component arrays: {dof index j: (row 0, row 1, row 2)}, each (..., K), for the joints
     that move at least one of the K points (the others' columns are zero and left out).
 
@@ -700,7 +701,7 @@ def _point_jacobian_columns(chain: Chain, comps, frames: Sequence[int], points):
     (..., K) on `frames`. With the K points on the minor axis, a controller's products with
     the Jacobians are element-wise: as batched (..., K, 3, dof) matrix products they were
     XLA:CPU's slowest kernels of the arm step (small dots)."""
-    axes = _concrete_or_array(chain.axes, comps[0][0][0].dtype)
+    axes = concrete_or_array(chain.axes, comps[0][0][0].dtype)
     mask = _ancestor_mask(chain, frames)  # (K, dof) static
     k = len(frames)
     lead = jnp.broadcast_shapes(points[0].shape[:-1], comps[0][0][0].shape)
@@ -712,7 +713,7 @@ def _point_jacobian_columns(chain: Chain, comps, frames: Sequence[int], points):
         j = int(chain.q_index[f])
         if j < 0 or not mask[:, j].any():
             continue
-        z = [copies(_lincomb(comps[f][i][:3], axes[f])) for i in range(3)]
+        z = [copies(linear_combination(comps[f][i][:3], axes[f])) for i in range(3)]
         if chain.joint_types[f] in _ROTARY:
             lever = [points[i] - copies(comps[f][i][3]) for i in range(3)]
             col = [z[(i + 1) % 3] * lever[(i + 2) % 3] - z[(i + 2) % 3] * lever[(i + 1) % 3]
@@ -727,17 +728,17 @@ def _point_jacobian_columns(chain: Chain, comps, frames: Sequence[int], points):
 
 
 def _frame_jacobian(chain: Chain, q, frame: int, point, base):
-    poses = _fk(chain, q, base)
+    poses = chain_fk(chain, q, base)
     pose = poses[..., frame, :, :]
     if point is None:
         p = pose[..., :3, 3]
     else:
         p = jnp.sum(pose[..., :3, :3] * point[..., None, :], axis=-1) + pose[..., :3, 3]
-    return _jacobians(chain, poses, (frame,), p[..., None, :])[..., 0, :, :]
+    return geometric_jacobians(chain, poses, (frame,), p[..., None, :])[..., 0, :, :]
 
 
-_fk_jit = jax.jit(_fk)
-_fk_into_jit = jax.jit(_fk, donate_argnums=3)
+_fk_jit = jax.jit(chain_fk)
+_fk_into_jit = jax.jit(chain_fk, donate_argnums=3)
 _jacobian_jit = jax.jit(_frame_jacobian, static_argnums=2)
 
 # Kernels compiled with a model (a Chain, an Arm) as a compile-time constant: XLA then folds
@@ -788,7 +789,7 @@ def _check_chain(chain):
         raise TypeError(f"chain: expected a jaxdmp.Chain, got {type(chain).__name__}")
 
 
-def _arrayish(x, name: str = "q"):
+def arrayish(x, name: str = "q"):
     """Python lists and scalars as numpy arrays (so that their dtype can be inferred); a
     TypeError naming `name` for str, None, complex and other non-real input."""
     if isinstance(x, jax.Array | np.ndarray) and x.dtype.kind == "f":
@@ -797,7 +798,7 @@ def _arrayish(x, name: str = "q"):
     return np.asarray(x) if isinstance(x, int | float) else x
 
 
-def _float_dtype(*xs):
+def fast_float_dtype(*xs):
     """`_checks.float_dtype`, with a fast path for the common case (one canonical float
     dtype): the wrapper's cost matters next to a ~10 us kernel."""
     dtypes = {x.dtype for x in xs}
@@ -808,7 +809,7 @@ def _float_dtype(*xs):
     return _checks.float_dtype(*xs)
 
 
-def _as_float(name: str, x, dtype):
+def as_float(name: str, x, dtype):
     if isinstance(x, jax.Array | np.ndarray) and x.dtype == dtype:
         return x
     return _checks.as_float_array(name, x, dtype)
@@ -818,13 +819,13 @@ def _check_finite(name: str, x):
     _checks.check_finite(name, x)
 
 
-def _check_vectors(name: str, x, size: int):
+def check_vectors(name: str, x, size: int):
     if x.ndim == 0 or x.shape[-1] != size:
         raise ValueError(f"{name}: last axis must have size {size}, got shape {tuple(x.shape)}")
     _check_finite(name, x)
 
 
-def _check_poses(name: str, x):
+def check_poses(name: str, x):
     if x.ndim < 2 or x.shape[-2:] != (4, 4):
         raise ValueError(f"{name}: expected shape (..., 4, 4), got {tuple(x.shape)}")
     _check_finite(name, x)
@@ -837,21 +838,21 @@ def prepare(chain: Chain, q, base=None, point=None):
     (q, base, point) with base/point None when not given. Shared with arm.py.
     """
     _check_chain(chain)
-    q = _arrayish(q, "q")
-    base = None if base is None else _arrayish(base, "base")
-    point = None if point is None else _arrayish(point, "point")
+    q = arrayish(q, "q")
+    base = None if base is None else arrayish(base, "base")
+    point = None if point is None else arrayish(point, "point")
     given = [a for a in (q, base, point) if a is not None]
-    dtype = _float_dtype(*given)
-    q = _as_float("q", q, dtype)
-    _check_vectors("q", q, chain.dof)
+    dtype = fast_float_dtype(*given)
+    q = as_float("q", q, dtype)
+    check_vectors("q", q, chain.dof)
     batch = q.shape[:-1]
     if base is not None:
-        base = _as_float("base", base, dtype)
-        _check_poses("base", base)
+        base = as_float("base", base, dtype)
+        check_poses("base", base)
         batch = _checks.broadcast_batch("q and base", batch, base.shape[:-2])
     if point is not None:
-        point = _as_float("point", point, dtype)
-        _check_vectors("point", point, 3)
+        point = as_float("point", point, dtype)
+        check_vectors("point", point, 3)
         _checks.broadcast_batch("q, base and point", batch, point.shape[:-1])
     return q, base, point
 
@@ -877,7 +878,7 @@ def forward_kinematics(chain: Chain, q, base=None, out=None) -> jax.Array:
     """
     q, base, _ = prepare(chain, q, base)
     if out is None:
-        return call_bound(_fk, _fk_jit, chain, q, base)
+        return call_bound(chain_fk, _fk_jit, chain, q, base)
     batch = jnp.broadcast_shapes(q.shape[:-1], () if base is None else base.shape[:-2])
     shape = (*batch, chain.n_frames, 4, 4)
     if not isinstance(out, jax.Array) or out.shape != shape or out.dtype != q.dtype:
@@ -885,8 +886,8 @@ def forward_kinematics(chain: Chain, q, base=None, out=None) -> jax.Array:
                          f"{type(out).__name__} {getattr(out, 'shape', None)} "
                          f"{getattr(out, 'dtype', None)}")
     if isinstance(out, jax.core.Tracer):
-        return _fk(chain, q, base, out)
-    return call_bound(_fk, _fk_into_jit, chain, q, base, out, donate_argnums=(2,))
+        return chain_fk(chain, q, base, out)
+    return call_bound(chain_fk, _fk_into_jit, chain, q, base, out, donate_argnums=(2,))
 
 
 def jacobian(chain: Chain, q, frame, point=None, base=None) -> jax.Array:

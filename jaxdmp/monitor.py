@@ -26,18 +26,18 @@ from jaxdmp.geometry import (
     Capsule,
     Nearest,
     Separation,
-    _all_spheres,
-    _batch_shape,
-    _expand_pairs,
-    _nearest,
-    _nearest_candidates,
-    _packed,
-    _separation,
-    _separation_components,
-    _sphere_selection,
-    _stacked,
-    _unpacked,
+    all_spheres,
     as_capsule,
+    capsule_batch_shape,
+    expand_pairs,
+    nearest_candidates,
+    nearest_kernel,
+    pack_capsules,
+    separation_components,
+    separation_kernel,
+    sphere_selection,
+    stacked_separation,
+    unpack_capsules,
 )
 from jaxdmp.superquadrics import Superquadric
 
@@ -192,7 +192,7 @@ def _solid_block(kind, prims, mask, capacity, lead) -> dict:
 def _capsule_block(capsules, mask, capacity) -> Obstacles:
     """The capsule block of `obstacles`."""
     caps = as_capsule(capsules, "capsules")
-    shape = _batch_shape(caps)
+    shape = capsule_batch_shape(caps)
     if not shape:
         raise ValueError("capsules: need an obstacle axis, shape (..., O), got a single "
                          "capsule (add one with capsule[None])")
@@ -214,7 +214,7 @@ def _capsule_block(capsules, mask, capacity) -> Obstacles:
         pad = [(0, 0)] * (len(shape) - 1) + [(0, extra)]
         a, b = jnp.pad(a, [*pad, (0, 0)]), jnp.pad(b, [*pad, (0, 0)])
         r, mask = jnp.pad(r, pad), jnp.pad(mask, pad)
-    return Obstacles(Capsule(a, b, r), mask, _all_spheres(Capsule(a, b, r)))
+    return Obstacles(Capsule(a, b, r), mask, all_spheres(Capsule(a, b, r)))
 
 
 def _check_mask(mask, shape, name: str = "mask"):
@@ -231,7 +231,7 @@ def _check_mask(mask, shape, name: str = "mask"):
     return mask
 
 
-def _check_obstacles(obs, name: str = "obstacles") -> None:
+def check_obstacles(obs, name: str = "obstacles") -> None:
     """The Python-boundary checks of an Obstacles: capsule fields, the mask, and `spheres`
     True only for spheres (a == b; checked when concrete)."""
     if not isinstance(obs, Obstacles):
@@ -239,12 +239,12 @@ def _check_obstacles(obs, name: str = "obstacles") -> None:
                         f"{type(obs).__name__}")
     as_capsule(obs.capsules, f"{name}.capsules")
     c = obs.capsules
-    shape = _batch_shape(c)
+    shape = capsule_batch_shape(c)
     if not shape:
         raise ValueError(f"{name}.capsules: need an obstacle axis, shape (..., O)")
     _check_mask(obs.mask, shape, f"{name}.mask")
     if obs.spheres and _checks.is_concrete(c.a) and _checks.is_concrete(c.b) \
-            and not _all_spheres(c):
+            and not all_spheres(c):
         raise ValueError(f"{name}: spheres=True but some capsules have a != b")
     for kind in solids.KINDS:
         prims, m = getattr(obs, kind.plural), getattr(obs, kind.mask_field)
@@ -263,7 +263,7 @@ def _check_obstacles(obs, name: str = "obstacles") -> None:
                              f"broadcast with the capsules' {tuple(shape[:-1])}")
 
 
-def _nonempty(obs: Obstacles) -> Obstacles:
+def nonempty_obstacles(obs: Obstacles) -> Obstacles:
     """`obs`, or for an empty set (capacity 0) one masked-out stand-in: the kernels select
     over the obstacle axis, and "every obstacle masked out" is the no-contact case they
     handle (an empty axis would have no entry to select)."""
@@ -338,25 +338,25 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
                          ocaps)  # (..., 1, O): shared by the A arms of a scene
     omask = obs.mask[..., None, None, :]  # (..., 1, 1, O) against (..., A, Lm, O)
     if obs.spheres:  # point-segment selection (a point cloud: 1e5 zero-radius spheres)
-        index, valid, (cx, cy, cz, cr) = _sphere_selection(mon, ocaps, omask)
+        index, valid, (cx, cy, cz, cr) = sphere_selection(mon, ocaps, omask)
         centre = jnp.stack([cx, cy, cz], axis=-1)
         win = jnp.concatenate([centre, centre, cr[..., None]], axis=-1)  # packed rows
     else:
-        index, valid, win = _nearest_candidates(mon, ocaps, omask)
+        index, valid, win = nearest_candidates(mon, ocaps, omask)
     # The winners' exact separations and the self pairs' in one kernel, on packed [a, b, r]
     # rows: on one arm every kernel launch counts (~0.5 us each, ~10 for a separation).
     self_on = bool(config.self_collision and arm.self_pairs)
     i, j = (np.asarray(v, int) for v in zip(*arm.self_pairs)) if self_on else ((), ())
-    rows = _packed(caps)  # (..., A, L, 7)
+    rows = pack_capsules(caps)  # (..., A, L, 7)
     lead = jnp.broadcast_shapes(valid.shape[:-1], caps.radius.shape[:-1])
     px_rows = jnp.take(rows, np.concatenate([np.asarray(links, int), i]).astype(int), axis=-2)
     py_rows = jnp.concatenate([win, jnp.broadcast_to(jnp.take(rows, np.asarray(j, int), axis=-2),
                                                      (*lead, len(j), 7))], axis=-2)
     px_rows = jnp.broadcast_to(px_rows, py_rows.shape)
-    d, px, py, n = _separation_components(*_unpacked(px_rows), *_unpacked(py_rows))
+    d, px, py, n = separation_components(*unpack_capsules(px_rows), *unpack_capsules(py_rows))
     cut = len(links)
     head = lambda v: v[..., :cut]  # noqa: E731
-    near = Nearest(index, _stacked(jax.tree.map(head, (
+    near = Nearest(index, stacked_separation(jax.tree.map(head, (
         jnp.where(valid, head(d), jnp.asarray(NO_CONTACT, d.dtype)), px, py, n))), valid)
     for kind in solids.present(obs):  # each link's nearest solid, where nearer than the rest
         prims, kmask = solids.block(obs, kind, dtype, arm_axis=True)
@@ -373,7 +373,7 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
 
     selfsep = None
     if self_on:
-        selfsep = _stacked(jax.tree.map(lambda v: v[..., cut:], (d, px, py, n)))
+        selfsep = stacked_separation(jax.tree.map(lambda v: v[..., cut:], (d, px, py, n)))
         clear = jnp.minimum(clear, jnp.min(selfsep.distance, axis=-1))
 
     armarm = None
@@ -389,15 +389,15 @@ def _monitor(arm, q, obs: Obstacles, base, config: MonitorConfig) -> MonitorResu
         other = owner_x[:, None] != owner_y[None, :]  # (A*Lm, A*L) static
         flat = jax.tree.map(lambda v: jnp.expand_dims(v, -2 if v.ndim == len(lead) + 1
                                                        else -3), flat)
-        nn = _nearest(flat_mon, flat, jnp.asarray(other))
+        nn = nearest_kernel(flat_mon, flat, jnp.asarray(other))
         armarm = jax.tree.map(lambda v: v.reshape(*lead, n_arms, len(links), *v.shape[len(lead)
                                                                                     + 2:]), nn)
         clear = jnp.minimum(clear, jnp.min(armarm.separation.distance, axis=-1))
 
     allsep = None
     if config.all_pairs:
-        xe, ye = _expand_pairs(mon, ocaps)
-        allsep = _separation(xe, ye)
+        xe, ye = expand_pairs(mon, ocaps)
+        allsep = separation_kernel(xe, ye)
         far = jnp.asarray(NO_CONTACT, dtype)
         allsep = allsep._replace(distance=jnp.where(omask, allsep.distance, far))
         for kind in solids.present(obs):  # each kind's columns after the capsules'
@@ -439,7 +439,7 @@ class Distances(NamedTuple):
     clearance: jax.Array
 
 
-def _distances(arm, q, obs: Obstacles, base, config: MonitorConfig) -> Distances:
+def monitor_distances(arm, q, obs: Obstacles, base, config: MonitorConfig) -> Distances:
     res = _monitor(arm, q, obs, base, dataclasses.replace(config, all_pairs=False))
     o, s = res.obstacle.separation, res.self_collision
     if s is None:
@@ -458,7 +458,7 @@ def _check_arm(arm, name: str = "arm"):
     return arm
 
 
-def _check_arm_inputs(arm, q, base):
+def check_arm_inputs(arm, q, base):
     _check_arm(arm)
     q = _checks.as_array("q", q)
     _checks.check_last_axis("q", q, arm.dof)
@@ -491,10 +491,10 @@ def monitor(arm, q, obstacles: Obstacles, base=None,
     Returns:
         MonitorResult; see its fields for shapes.
     """
-    q, base = _check_arm_inputs(arm, q, base)
-    _check_obstacles(obstacles)
+    q, base = check_arm_inputs(arm, q, base)
+    check_obstacles(obstacles)
     _check_config(config, arm)
-    res = _monitor_jit(arm, q, _nonempty(obstacles), base, config)
+    res = _monitor_jit(arm, q, nonempty_obstacles(obstacles), base, config)
     if res.all_obstacles is not None and obstacles.capacity == 0:  # the stand-in's column
         res = res._replace(all_obstacles=jax.tree.map(
             lambda v: v[..., :0] if v.ndim == res.clearance.ndim + 2 else v[..., :0, :],
@@ -611,7 +611,7 @@ class Monitor:
         # The front's kernels close over the arm: its arrays become compile-time constants
         # (XLA folds the chain terms) and a call passes 6 arrays instead of 17.
         self._query_fn = jax.jit(functools.partial(_monitor, arm, config=config))
-        self._distances_fn = jax.jit(functools.partial(_distances, arm, config=config))
+        self._distances_fn = jax.jit(functools.partial(monitor_distances, arm, config=config))
 
     # ------------------------------------------------------------ obstacles
     def _alloc(self, capacity):
@@ -681,7 +681,7 @@ class Monitor:
         """Adds every unmasked capsule of an (O,) Obstacles set at once (e.g. a camera
         frame's `point_clouds.voxel_spheres(...).obstacles`); returns their handles (K,)
         int. The buffer grows (doubling, one recompile) only when they do not fit."""
-        _check_obstacles(obstacles)
+        check_obstacles(obstacles)
         if np.ndim(obstacles.mask) != 1:
             raise ValueError(f"obstacles: expected one set (O,), got mask shape "
                              f"{np.shape(obstacles.mask)}")
@@ -854,7 +854,7 @@ class Monitor:
     def _device_state(self):
         """(Obstacles, base) as device arrays, uploaded once per change."""
         if self._device is None:
-            self._device = jax.device_put((_nonempty(self.obstacles), self._base))
+            self._device = jax.device_put((nonempty_obstacles(self.obstacles), self._base))
         return self._device
 
     # ------------------------------------------------------------ queries

@@ -118,7 +118,7 @@ def _max_abs(v):
     return out
 
 
-def _normalize(q):
+def quat_normalize(q):
     """q / |q| (..., 4); the identity for the zero quaternion. Divided first by its largest
     |component| (a constant to autodiff: the scale cancels exactly in q / |q|), so that |q|^2
     neither overflows nor underflows; the double where keeps the zero case's gradient finite."""
@@ -131,7 +131,7 @@ def _normalize(q):
     return jnp.where(ok, unit, identity)
 
 
-def _multiply(p, q):
+def quat_multiply(p, q):
     """Hamilton product p q of (..., 4) arrays (no normalisation)."""
     pw, px, py, pz = _split(p)
     qw, qx, qy, qz = _split(q)
@@ -148,7 +148,7 @@ def _conjugate(q):
 def _log(q):
     """Rotation vector (..., 3) of q (..., 4): angle * axis, angle = 2 atan2(|v|, w) in
     [0, pi] after flipping q to w >= 0 (the shortest rotation)."""
-    q = _normalize(q)
+    q = quat_normalize(q)
     q = jnp.where(q[..., :1] < 0.0, -q, q)
     w, x, y, z = _split(q)
     nn = x * x + y * y + z * z
@@ -162,7 +162,7 @@ def _log(q):
     return factor[..., None] * q[..., 1:]
 
 
-def _exp(r):
+def quat_exp(r):
     """Unit quaternion (..., 4) of the rotation vector r (..., 3): (cos(t/2), sin(t/2) r / t),
     t = |r|."""
     m = jax.lax.stop_gradient(_max_abs(r))
@@ -182,18 +182,18 @@ def _exp(r):
 
 def _error(goal, q):
     """log(goal q^*) (..., 3), world frame; inputs normalised (no overflow of the product)."""
-    return _log(_multiply(_normalize(goal), _conjugate(_normalize(q))))
+    return _log(quat_multiply(quat_normalize(goal), _conjugate(quat_normalize(q))))
 
 
 def _to_matrix(q):
-    w, x, y, z = _split(_normalize(q))
+    w, x, y, z = _split(quat_normalize(q))
     rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
     return jnp.stack([jnp.stack(row, -1) for row in rows], -2)
 
 
-def _from_matrix(R):
+def quat_from_matrix(R):
     """Unit quaternion (..., 4), w >= 0, of a rotation matrix R (..., 3, 3) (Shepperd's
     method): of the four forms 4w^2 = 1 + tr R, 4x^2 = 1 + 2 R_00 - tr R, ... it takes the
     largest, whose square root is then well away from 0 (the four sum to 4, so the largest is
@@ -211,34 +211,34 @@ def _from_matrix(R):
         num = tuple(jnp.where(take, ck, nk) for ck, nk in zip(cand, num))
         best = jnp.where(take, tk, best)
     q = jnp.stack(num, -1) * (0.5 * jax.lax.rsqrt(best))[..., None]
-    return _normalize(jnp.where(q[..., :1] < 0.0, -q, q))
+    return quat_normalize(jnp.where(q[..., :1] < 0.0, -q, q))
 
 
-def _acceleration(dmp: DMP, state: OrientationState, goal, q0, coupling):
+def orientation_acceleration_kernel(dmp: DMP, state: OrientationState, goal, q0, coupling):
     """The kernels' quaternions (q, goal, q0) are unit already: the errors skip `_error`'s
     normalisation of the inputs (`_log` still normalises the product)."""
     q, omega, s = state
     tau_x = jnp.expand_dims(dmp.tau, -1)
-    error = lambda a, b: _log(_multiply(a, _conjugate(b)))  # noqa: E731
+    error = lambda a, b: _log(quat_multiply(a, _conjugate(b)))  # noqa: E731
     bracket = dmp.K * error(goal, q) - dmp.D * omega + coupling
     if dmp.form == "hoffmann":
-        bracket = bracket + dmp.K * (_dmp._forcing(dmp, s) - error(goal, q0) * s[..., None])
+        bracket = bracket + dmp.K * (_dmp.forcing_kernel(dmp, s) - error(goal, q0) * s[..., None])
     return omega / tau_x, bracket / tau_x, -dmp.alpha * s / dmp.tau
 
 
 def _step(dmp: DMP, state: OrientationState, goal, q0, dt, coupling):
-    _, omega_dot, _ = _acceleration(dmp, state, goal, q0, coupling)
+    _, omega_dot, _ = orientation_acceleration_kernel(dmp, state, goal, q0, coupling)
     omega = state.omega + dt * omega_dot
-    q = _normalize(_multiply(_exp(dt * omega / jnp.expand_dims(dmp.tau, -1)), state.q))
+    q = quat_normalize(quat_multiply(quat_exp(dt * omega / jnp.expand_dims(dmp.tau, -1)), state.q))
     s = state.s * jnp.exp(-dmp.alpha * dt / dmp.tau)
     return OrientationState(q, omega, s)
 
 
 def _rollout(dmp, q0, goal, dt, omega0, s0, q_start, steps, moving, coupling_fn):
-    q0, goal, q_start = _normalize(q0), _normalize(goal), _normalize(q_start)
+    q0, goal, q_start = quat_normalize(q0), quat_normalize(goal), quat_normalize(q_start)
     goal_shape = goal.shape[1:] if moving else goal.shape
-    batch = _dmp._batch_shape(dmp, q0.shape[:-1], goal_shape[:-1], omega0.shape[:-1],
-                              s0.shape, q_start.shape[:-1])
+    batch = _dmp.dmp_batch_shape(dmp, q0.shape[:-1], goal_shape[:-1], omega0.shape[:-1],
+                                 s0.shape, q_start.shape[:-1])
     init = OrientationState(jnp.broadcast_to(q0, (*batch, 4)),
                             jnp.broadcast_to(omega0, (*batch, 3)), jnp.broadcast_to(s0, batch))
 
@@ -258,7 +258,7 @@ def _angular_velocity(demo, dt):
     later = jnp.concatenate([demo[..., 1:, :], demo[..., -1:, :]], -2)  # q_{t+1}, q_{T-1}
     earlier = jnp.concatenate([demo[..., :1, :], demo[..., :-1, :]], -2)  # q_0, q_{t-1}
     steps = jnp.full(demo.shape[-2], 2.0, demo.dtype).at[0].set(1.0).at[-1].set(1.0)
-    return _log(_multiply(later, _conjugate(earlier))) / (steps[:, None] * dt)
+    return _log(quat_multiply(later, _conjugate(earlier))) / (steps[:, None] * dt)
 
 
 def _orientation_targets(demo, dt, K, D, alpha):
@@ -275,32 +275,32 @@ def _orientation_targets(demo, dt, K, D, alpha):
 
 
 def _imitate(demo, dt, K, D, alpha, overlap, regularization, n_basis, method):
-    demo = _normalize(demo)
+    demo = quat_normalize(demo)
     f_target, s = _orientation_targets(demo, dt, K, D, alpha)
-    weights, centres, widths = _dmp._fit_weights(f_target, s, alpha, overlap, regularization,
-                                                 n_basis, method)
+    weights, centres, widths = _dmp.fit_weights(f_target, s, alpha, overlap, regularization,
+                                                n_basis, method)
     tau = (demo.shape[-2] - 1) * dt
     return DMP(K, D, alpha, tau, weights, centres, widths, form="hoffmann", n_basis=n_basis)
 
 
-_multiply_jit = jax.jit(_multiply)
+_multiply_jit = jax.jit(quat_multiply)
 _log_jit = jax.jit(_log)
-_exp_jit = jax.jit(_exp)
+_exp_jit = jax.jit(quat_exp)
 _error_jit = jax.jit(_error)
 _to_matrix_jit = jax.jit(_to_matrix)
-_from_matrix_jit = jax.jit(_from_matrix)
+_from_matrix_jit = jax.jit(quat_from_matrix)
 
 
 def _unit_inputs(kernel):
     """`kernel(dmp, state, goal, q0, ...)` on normalised quaternions (the public functions
     accept any non-zero ones)."""
     def fn(dmp, state, goal, q0, *args):
-        state = state._replace(q=_normalize(state.q))
-        return kernel(dmp, state, _normalize(goal), _normalize(q0), *args)
+        state = state._replace(q=quat_normalize(state.q))
+        return kernel(dmp, state, quat_normalize(goal), quat_normalize(q0), *args)
     return fn
 
 
-_acceleration_jit = jax.jit(_unit_inputs(_acceleration))
+_acceleration_jit = jax.jit(_unit_inputs(orientation_acceleration_kernel))
 _step_jit = jax.jit(_unit_inputs(_step))
 _rollout_jit = jax.jit(_rollout, static_argnames=("steps", "moving", "coupling_fn"))
 _imitate_jit = jax.jit(_imitate, static_argnames=("n_basis", "method"))
@@ -329,7 +329,7 @@ def _vector(name, x, dtype):
 
 
 def _as_dmp(dmp, dtype) -> DMP:
-    dmp = _dmp._as_dmp(dmp, dtype)
+    dmp = _dmp.as_dmp(dmp, dtype)
     if dmp.dim != 3:
         raise ValueError(f"dmp: an orientation DMP has dim 3 (rotation vectors), got dim "
                          f"{dmp.dim}; build it with dmp_params(dim=3, ...)")
@@ -357,9 +357,9 @@ def _prepare(dmp, state, goal, q0, coupling):
                                     _checks.as_float_array("coupling", coupling, dtype))
     if coupling.ndim:
         _checks.check_last_axis("coupling", coupling, 3)
-    _dmp._batch_shape(dmp, ("state.q", q.shape[:-1]), ("state.omega", omega.shape[:-1]),
-                      ("state.s", s.shape), ("goal", goal.shape[:-1]), ("q0", q0.shape[:-1]),
-                      ("coupling", coupling.shape[:-1]))
+    _dmp.dmp_batch_shape(dmp, ("state.q", q.shape[:-1]), ("state.omega", omega.shape[:-1]),
+                         ("state.s", s.shape), ("goal", goal.shape[:-1]), ("q0", q0.shape[:-1]),
+                         ("coupling", coupling.shape[:-1]))
     return dmp, OrientationState(q, omega, s), goal, q0, coupling
 
 
@@ -487,10 +487,10 @@ def orientation_rollout(dmp: DMP, q0, goal, dt, steps: int, *, omega0=None, s0=N
         "s0", _checks.as_float_array("s0", s0, dtype))
     dt = _checks.as_scalar("dt", dt, positive=True)
     _dmp.check_stable(dmp, dt)
-    _dmp._batch_shape(dmp, ("q0", q0.shape[:-1]),
-                      ("goal", (goal.shape[1:] if moving else goal.shape)[:-1]),
-                      ("omega0", omega0.shape[:-1]), ("s0", s0.shape),
-                      ("q_start", q_start.shape[:-1]))
+    _dmp.dmp_batch_shape(dmp, ("q0", q0.shape[:-1]),
+                         ("goal", (goal.shape[1:] if moving else goal.shape)[:-1]),
+                         ("omega0", omega0.shape[:-1]), ("s0", s0.shape),
+                         ("q_start", q_start.shape[:-1]))
     return _rollout_jit(dmp, q0, goal, jnp.asarray(dt, dtype), omega0, s0, q_start,
                         steps=steps, moving=moving, coupling_fn=coupling_fn)
 
@@ -518,8 +518,8 @@ def imitate_orientation(demo, dt, n_basis: int = _dmp.N_BASIS_DEFAULT, K=_dmp.K_
         DMP of dim 3 with tau = (T - 1) dt; reproduce with
         `orientation_rollout(dmp, q0, goal, dt, T - 1)` for any new start q0 and goal.
     """
-    n_basis = _dmp._check_form("hoffmann", n_basis)
-    overlap = _dmp._check_overlap(overlap)
+    n_basis = _dmp.check_form("hoffmann", n_basis)
+    overlap = _dmp.check_overlap(overlap)
     if method not in ("lwr", "least_squares"):
         raise ValueError(f"method: expected 'lwr' or 'least_squares', got {method!r}")
     regularization = _checks.as_scalar("regularization", regularization, nonnegative=True)

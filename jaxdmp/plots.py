@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from jaxdmp.viz import OBSTACLE_COLOR, _as_capsule_np, capsule_pose
+from jaxdmp.viz import OBSTACLE_COLOR, as_capsule_np, capsule_pose
 
 __all__ = [
     "axes_3d",
@@ -83,7 +83,7 @@ def _obstacle_arrays(obstacles, mask):
         r = np.broadcast_to(np.asarray(obstacles[1], np.float64), c.shape[:1])
         a, b = c, c
     else:
-        a, b, r = _as_capsule_np(obstacles, "obstacles")
+        a, b, r = as_capsule_np(obstacles, "obstacles")
         a, b, r = a.reshape(-1, 3), b.reshape(-1, 3), r.reshape(-1)
     if mask is not None:
         keep = np.broadcast_to(np.asarray(mask, bool).reshape(-1), r.shape)
@@ -187,7 +187,7 @@ def plot_arm_3d(ax, capsules, color="C0", *, label: str | None = None,
     Returns:
         The artists drawn.
     """
-    a, b, r = _as_capsule_np(capsules)
+    a, b, r = as_capsule_np(capsules)
     a, b, r = a.reshape(-1, 3), b.reshape(-1, 3), r.reshape(-1)
     arts = []
     for i in range(r.shape[0]):
@@ -236,7 +236,7 @@ def plot_paths_3d(paths, obstacles=None, goal=None, start=None, *, obstacle_mask
             extent.append(_points(p, "goal/start").reshape(1, 3))
     arm_items = list((arms or {}).items())
     for _, caps in arm_items:
-        ca, cb, cr = _as_capsule_np(caps, "arms")
+        ca, cb, cr = as_capsule_np(caps, "arms")
         extent.append(_capsule_extent(ca.reshape(-1, 3), cb.reshape(-1, 3), cr.reshape(-1)))
     extent = np.concatenate(extent)
 

@@ -489,7 +489,7 @@ def _qp_bwd(iterations, penalty, res, cts):
 _qp.defvjp(_qp_fwd, _qp_bwd)
 
 
-def _solve(P, c, G, h, lower, upper, iterations=ITERATIONS, penalty=PENALTY):
+def solve_qp_kernel(P, c, G, h, lower, upper, iterations=ITERATIONS, penalty=PENALTY):
     """The solver for callers inside `jit` (the safety layer): arrays P (..., n, n), c
     (..., n), G (..., m, n), h (..., m), lower, upper (..., n) (+-inf: absent), broadcast
     here to one batch shape and dtype. Returns (x, z, z_lower, z_upper, e); x carries the
@@ -511,7 +511,7 @@ def _tolerance(dtype):
 
 @partial(jax.jit, static_argnames=("iterations", "penalty"))
 def _solve_stacked(P, c, G, h, lower, upper, iterations, penalty):
-    x, z, zl, zu, _ = _solve(P, c, G, h, lower, upper, iterations, penalty)
+    x, z, zl, zu, _ = solve_qp_kernel(P, c, G, h, lower, upper, iterations, penalty)
     if h.shape[-1]:
         sg = jax.lax.stop_gradient
         viol = jnp.maximum(jnp.max(jnp.einsum("...mn,...n->...m", sg(G), sg(x)) - h,

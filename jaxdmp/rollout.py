@@ -24,15 +24,15 @@ from jaxdmp.control import (
     ArmState,
     ControlConfig,
     Gains,
-    _arm_prelude,
-    _components,
-    _point_step_components,
     arm_step,
+    fk_and_sphere_selection,
+    obstacle_components,
+    point_step_components,
 )
-from jaxdmp.dmp import DMP, _as_dmp, check_stable
+from jaxdmp.dmp import DMP, as_dmp, check_stable
 from jaxdmp.geometry import Capsule
-from jaxdmp.monitor import Obstacles, _check_arm_inputs, _check_obstacles, _nonempty
-from jaxdmp.orientation import _from_matrix as _quaternion_from_matrix
+from jaxdmp.monitor import Obstacles, check_arm_inputs, check_obstacles, nonempty_obstacles
+from jaxdmp.orientation import quat_from_matrix
 
 __all__ = ["Scenario", "Trajectory", "rollout", "scenario"]
 
@@ -84,7 +84,7 @@ def scenario(start, goal, obstacles: Obstacles, goal_velocity=None, obstacle_vel
         goal_orientation: optional (..., A, 4) quaternions (w, x, y, z) of the end
             effectors' goal orientation (normalised here): the pose is tracked.
     """
-    _check_obstacles(obstacles)
+    check_obstacles(obstacles)
     dtype = _checks.float_dtype(_checks.as_array("start", start), _checks.as_array("goal", goal))
     start = _checks.check_finite("start", _checks.as_float_array("start", start, dtype))
     goal = _checks.check_finite("goal", _checks.as_float_array("goal", goal, dtype))
@@ -169,8 +169,8 @@ def _phase0(dmp: DMP, dtype):
     return jnp.ones(jnp.broadcast_shapes(jnp.shape(dmp.tau), jnp.shape(dmp.alpha)), dtype)
 
 
-def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: ControlConfig,
-             goal_traj, obstacle_traj, window: int | None = None, odmp: DMP | None = None):
+def rollout_kernel(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: ControlConfig,
+                   goal_traj, obstacle_traj, window: int | None = None, odmp: DMP | None = None):
     """The rollout (`rollout`'s docstring). window: None, or (static) truncated
     backpropagation: the state entering every step k * window (k >= 1) is a constant for the
     gradient, so each window's loss terms are differentiated through that window only (the
@@ -207,7 +207,7 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
     omega0 = None
     if sc.goal_orientation is not None:  # the pose is tracked: goal and start orientations
         lead = jnp.broadcast_shapes(lead, sc.goal_orientation.shape[:-1])
-        start_o = _quaternion_from_matrix(pose0[..., :3, :3])
+        start_o = quat_from_matrix(pose0[..., :3, :3])
         orientation = tuple(jnp.broadcast_to(u, (*lead, 4)) for u in (
             jnp.asarray(sc.goal_orientation, dtype), start_o))
         omega0 = jnp.zeros((*lead, 3), dtype)
@@ -234,8 +234,8 @@ def _rollout(arm, dmp: DMP, g: Gains, sc: Scenario, steps: int, dt, config: Cont
             step = jax.checkpoint(lambda st, gl, wd, pre, ov: arm_step(
                 arm, dmp, g, st, gl, x0, wd, sc.base, dt, config, pre, ov,
                 orientation=orientation, odmp=odmp), prevent_cse=False)
-            new, rec = step(state, goal, world, _arm_prelude(arm, state.q, world, sc.base, config),
-                            ov)
+            new, rec = step(state, goal, world,
+                            fk_and_sphere_selection(arm, state.q, world, sc.base, config), ov)
         else:
             new, rec = arm_step(arm, dmp, g, state, goal, x0, world, sc.base, dt, config,
                                 obstacle_velocity=ov, orientation=orientation, odmp=odmp)
@@ -265,7 +265,7 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
     zeros = tuple(jnp.zeros(lead, dtype) for _ in range(3))
     init = (x0, zeros, _phase0(dmp, dtype))
     goal0 = split_lead(sc.goal if xs["goal"] is None else xs["goal"][0])
-    world0 = _components(obs, dtype)  # static: computed once, outside the loop
+    world0 = obstacle_components(obs, dtype)  # static: computed once, outside the loop
     vel = None if sc.obstacle_velocity is None else split(sc.obstacle_velocity)
     gvel = split_lead(sc.goal_velocity)
     goal_c = split_lead(sc.goal)
@@ -277,13 +277,13 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
                 else split_lead(inp["goal"]))
         goal = tuple(keep * g_f[i] + (1.0 - keep) * goal[i] for i in range(3))
         if inp["obs"] is not None:
-            world = _components(inp["obs"], dtype)
+            world = obstacle_components(inp["obs"], dtype)
         elif vel is None:
             world = world0
         else:
             a, d, inv_dd, r, mask, blocks = world0
             world = (tuple(a[i] + t * vel[i] for i in range(3)), d, inv_dd, r, mask, blocks)
-        x, v, s, (field, clear, near) = _point_step_components(dmp, g, state, goal, x0, world,
+        x, v, s, (field, clear, near) = point_step_components(dmp, g, state, goal, x0, world,
                                                               dt, config)
         return ((x, v, s), goal), (x, v, field, clear, goal, near)
 
@@ -297,7 +297,7 @@ def _point_rollout(dmp, g, sc, obs, xs, steps, dt, config, keep):
 
 
 
-_rollout_jit = jax.jit(_rollout, static_argnames=("steps", "config", "window"))
+_rollout_jit = jax.jit(rollout_kernel, static_argnames=("steps", "config", "window"))
 
 
 def orientation_dmp_for(dmp: DMP, odmp, tracked: bool, arm, config) -> DMP | None:
@@ -317,7 +317,7 @@ def orientation_dmp_for(dmp: DMP, odmp, tracked: bool, arm, config) -> DMP | Non
     if not isinstance(odmp, DMP) or odmp.dim != 3:
         raise ValueError("orientation_dmp: expected a jaxdmp.DMP of dimension 3 (see "
                          "jaxdmp.orientation)")
-    _as_dmp(odmp, None)
+    as_dmp(odmp, None)
     for name in ("tau", "alpha"):
         a, b = getattr(dmp, name), getattr(odmp, name)
         if _checks.is_concrete(a) and _checks.is_concrete(b) and not np.allclose(
@@ -327,7 +327,7 @@ def orientation_dmp_for(dmp: DMP, odmp, tracked: bool, arm, config) -> DMP | Non
     return odmp
 
 
-def _check_gains(g) -> None:
+def check_gains(g) -> None:
     if not isinstance(g, Gains):
         raise TypeError(f"gains: expected jaxdmp.Gains (see jaxdmp.gains), got "
                         f"{type(g).__name__}")
@@ -362,7 +362,7 @@ def check_dmp_dimension(dmp: DMP, arm, config) -> bool:
     return _joint(arm, config)
 
 
-def _check_call(dmp, gains, scenario, steps, dt, arm=None, config=None):
+def check_rollout_call(dmp, gains, scenario, steps, dt, arm=None, config=None):
     """The argument checks every rollout entry point makes first (`rollout`,
     `sharding.sharded_rollout`, `tuning.evaluate`, `tuning.tune`): types, steps, dt, the
     DMP's dimension (3, or the arm's dof in joint space) and the integration's stability.
@@ -375,23 +375,23 @@ def _check_call(dmp, gains, scenario, steps, dt, arm=None, config=None):
     if not isinstance(dmp, DMP):
         raise TypeError(f"dmp: expected a jaxdmp.DMP (see jaxdmp.dmp_params), got "
                         f"{type(dmp).__name__}")
-    _as_dmp(dmp, None)  # its fields' shapes and values
+    as_dmp(dmp, None)  # its fields' shapes and values
     check_dmp_dimension(dmp, arm, config)
-    _check_gains(gains)
+    check_gains(gains)
     check_stable(dmp, dt)
     return steps, dt
 
 
-def _check_scenario(sc: Scenario, arm, config=None) -> None:
+def check_scenario(sc: Scenario, arm, config=None) -> None:
     """A Scenario's fields, also when it was built by hand (not through `scenario`); in
     joint space (`config.space`) the goal is (..., A, dof) within the position limits."""
-    _check_obstacles(sc.obstacles, "scenario.obstacles")
+    check_obstacles(sc.obstacles, "scenario.obstacles")
     start = _checks.as_array("scenario.start", sc.start)
     goal = _checks.as_array("scenario.goal", sc.goal)
     if arm is None:
         _checks.check_last_axis("scenario.start", start, 3)
     else:
-        _check_arm_inputs(arm, start, sc.base)
+        check_arm_inputs(arm, start, sc.base)
     joint = _joint(arm, config)
     _checks.check_last_axis("scenario.goal", goal, arm.dof if joint else 3)
     lead = (("scenario.start", np.shape(start)[:-1]), ("scenario.goal", np.shape(goal)[:-1]))
@@ -415,7 +415,7 @@ def _check_scenario(sc: Scenario, arm, config=None) -> None:
     _checks.broadcast_named(*lead)
 
 
-def _without_empty_world(sc: Scenario) -> Scenario:
+def without_empty_world(sc: Scenario) -> Scenario:
     """An empty obstacle set (O = 0) as one masked-out stand-in: the kernels select the
     nearest obstacle, and "every obstacle masked out" is the no-contact case they handle."""
     if np.shape(sc.obstacles.mask)[-1] > 0:
@@ -423,7 +423,7 @@ def _without_empty_world(sc: Scenario) -> Scenario:
     ov = sc.obstacle_velocity
     if ov is not None:
         ov = np.zeros((*np.shape(ov)[:-2], 1, 3), _checks.float_dtype(ov))
-    return dataclasses.replace(sc, obstacles=_nonempty(sc.obstacles), obstacle_velocity=ov)
+    return dataclasses.replace(sc, obstacles=nonempty_obstacles(sc.obstacles), obstacle_velocity=ov)
 
 
 def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, arm=None,
@@ -457,8 +457,8 @@ def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, a
     """
     if not isinstance(config, ControlConfig):
         raise TypeError(f"config: expected jaxdmp.ControlConfig, got {type(config).__name__}")
-    steps, dt = _check_call(dmp, gains, scenario, steps, dt, arm, config)
-    _check_scenario(scenario, arm, config)
+    steps, dt = check_rollout_call(dmp, gains, scenario, steps, dt, arm, config)
+    check_scenario(scenario, arm, config)
     if goal_traj is not None:
         goal_traj = _checks.check_finite("goal_traj", _checks.as_float_array(
             "goal_traj", goal_traj, _checks.float_dtype(scenario.goal)))
@@ -472,9 +472,9 @@ def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, a
         if not isinstance(obstacle_traj, Obstacles) or np.ndim(obstacle_traj.mask) < 2 \
                 or np.shape(obstacle_traj.mask)[0] != steps:
             raise ValueError(f"obstacle_traj: expected Obstacles with a leading axis of {steps}")
-        _check_obstacles(obstacle_traj, "obstacle_traj")
-        obstacle_traj = _nonempty(obstacle_traj)
+        check_obstacles(obstacle_traj, "obstacle_traj")
+        obstacle_traj = nonempty_obstacles(obstacle_traj)
     odmp = orientation_dmp_for(dmp, orientation_dmp, scenario.goal_orientation is not None,
                                arm, config)
-    return _rollout_jit(arm, dmp, gains, _without_empty_world(scenario), steps, dt, config,
+    return _rollout_jit(arm, dmp, gains, without_empty_world(scenario), steps, dt, config,
                         goal_traj, obstacle_traj, odmp=odmp)

@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
-from jaxdmp.qp import ITERATIONS, PENALTY, _solve
+from jaxdmp.qp import ITERATIONS, PENALTY, solve_qp_kernel
 
 __all__ = ["DamperGains", "damper_gains", "distance_rows", "safe_velocity"]
 
@@ -179,8 +179,8 @@ def _rate_bounds(lb, ub, qdot_prev, max_change):
     return jnp.where(bad, lb, lo), jnp.where(bad, ub, hi)
 
 
-def _safe_velocity(qdot_nom, jac, rows, distance, valid, q, lower, upper, limited, qd_max,
-                   g: DamperGains, joint_weight, iterations, penalty, drift=None, rate=None):
+def safe_velocity_kernel(qdot_nom, jac, rows, distance, valid, q, lower, upper, limited, qd_max,
+                         g: DamperGains, joint_weight, iterations, penalty, drift=None, rate=None):
     """`safe_velocity` without validation (for callers inside jit). Arrays as documented
     there, already of one dtype; returns (qdot, relaxed). `drift`: None or (..., K), the
     distances' rates from the obstacles' own motion, m/s (d_dot = a . qdot + drift).
@@ -213,7 +213,7 @@ def _safe_velocity(qdot_nom, jac, rows, distance, valid, q, lower, upper, limite
         bound = jnp.maximum(bound, -REACH_FRACTION * reach)
         G = jnp.where(ok[..., None], -rows, 0.0)
         h = jnp.where(ok, bound, jnp.asarray(PHI_MAX, dtype))
-    x, _, _, _, e = _solve(metric, cost, G, h, lb, ub, iterations, penalty)
+    x, _, _, _, e = solve_qp_kernel(metric, cost, G, h, lb, ub, iterations, penalty)
     tol = float(np.sqrt(jnp.finfo(dtype).eps)) * 10.0
     relaxed = (jnp.max(e, axis=-1) > tol) if e.shape[-1] else jnp.zeros(x.shape[:-1], bool)
     return _toward_zero(x, G, h, lb, ub), relaxed
@@ -304,4 +304,4 @@ def safe_velocity(qdot_nominal, q, q_lower, q_upper, qd_max, gains: DamperGains,
                               gains, float(joint_weight), int(iterations), float(penalty))
 
 
-_safe_velocity_jit = jax.jit(_safe_velocity, static_argnums=(11, 12, 13))
+_safe_velocity_jit = jax.jit(safe_velocity_kernel, static_argnums=(11, 12, 13))

@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks
-from jaxdmp.geometry import Capsule, _separation
+from jaxdmp.geometry import Capsule, separation_kernel
 from jaxdmp.monitor import Obstacles
 from jaxdmp.rollout import Scenario
 
@@ -280,7 +280,7 @@ def _shift(caps: Capsule, delta) -> Capsule:
 def _point_distance(p, caps: Capsule):
     """Signed distance (B, O) from points p (B, 3) to capsules (B, O), the geometry kernel."""
     pt = Capsule(p[:, None], p[:, None], jnp.zeros(p.shape[:1] + (1,), p.dtype))
-    return _separation(pt, caps).distance
+    return separation_kernel(pt, caps).distance
 
 
 def _families(key, b, family: str):
@@ -344,7 +344,7 @@ def _arm_clearance(caps_arm: Capsule, caps: Capsule):
     b = caps_arm.radius.shape[0]
     flat = Capsule(caps_arm.a.reshape(b, -1, 1, 3), caps_arm.b.reshape(b, -1, 1, 3),
                    caps_arm.radius.reshape(b, -1, 1))
-    sep = _separation(flat, Capsule(caps.a[:, None], caps.b[:, None], caps.radius[:, None]))
+    sep = separation_kernel(flat, Capsule(caps.a[:, None], caps.b[:, None], caps.radius[:, None]))
     return jnp.min(sep.distance, axis=1)
 
 

@@ -44,8 +44,8 @@ from jaxdmp import _checks
 from jaxdmp.control import ControlConfig, Gains
 from jaxdmp.dmp import DMP
 from jaxdmp.geometry import Capsule
-from jaxdmp.monitor import Obstacles, _check_obstacles
-from jaxdmp.rollout import Scenario, Trajectory, _check_call, _check_scenario, rollout
+from jaxdmp.monitor import Obstacles, check_obstacles
+from jaxdmp.rollout import Scenario, Trajectory, check_rollout_call, check_scenario, rollout
 
 __all__ = [
     "SCENARIO_AXIS",
@@ -370,11 +370,11 @@ def sharded_rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: 
         Trajectory, time-major (steps, B, ...), each array split along axis 1 over the mesh.
         With several processes its arrays are global; `gather` them to read them.
     """
-    steps, dt = _check_call(dmp, gains, scenario, steps, dt, arm, config)
+    steps, dt = check_rollout_call(dmp, gains, scenario, steps, dt, arm, config)
     if not _checks.is_concrete(dt):
         raise TypeError("dt: sharded_rollout compiles dt into the program: pass a concrete "
                         "number, not a traced value")
-    _check_scenario(scenario, arm, config)  # values only where this process can read them
+    check_scenario(scenario, arm, config)  # values only where this process can read them
     if not isinstance(config, ControlConfig):
         raise TypeError(f"config: expected jaxdmp.ControlConfig, got {type(config).__name__}")
     mesh = _mesh_or_default(mesh)
@@ -387,7 +387,7 @@ def sharded_rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: 
             raise ValueError(f"obstacle_traj: expected Obstacles with a leading axis of {steps}")
         if all(not _checks.is_concrete(x) or not isinstance(x, jax.Array)
                or x.is_fully_addressable for x in jax.tree.leaves(obstacle_traj)):
-            _check_obstacles(obstacle_traj, "obstacle_traj")
+            check_obstacles(obstacle_traj, "obstacle_traj")
     dmp, gains, scenario = shard_scenarios((dmp, gains, scenario), mesh, batch)
     goal_traj = shard_scenarios(goal_traj, mesh, batch, axis=1)
     obstacle_traj = shard_scenarios(obstacle_traj, mesh, batch, axis=1)

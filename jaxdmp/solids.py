@@ -28,7 +28,7 @@ import numpy as np
 from jaxdmp import boxes as _boxes
 from jaxdmp import superquadrics as _sq
 from jaxdmp._vec import split
-from jaxdmp.geometry import NO_CONTACT, Capsule, _argmin_last
+from jaxdmp.geometry import NO_CONTACT, Capsule, argmin_last
 
 __all__: list[str] = []  # internal: the kernels' shared entry points, no validation
 
@@ -69,7 +69,7 @@ class SolidKind:
 
 
 def _box_selection(a, b, r, center, rotation, half):
-    return _boxes._capsule_box(a, b, r, center, rotation, half).distance
+    return _boxes.capsule_box_kernel(a, b, r, center, rotation, half).distance
 
 
 # The obstacles' superquadric solve: 36 golden-section steps in float64 (the kernel's
@@ -84,21 +84,23 @@ def _sq_iterations(dtype) -> int:
 
 
 def _sq_separation(a, b, r, center, rotation, semi, expo):
-    return _sq._kernel(a, b, r, center, rotation, semi, expo, _sq_iterations(a.dtype))
+    return _sq.capsule_superquadric_kernel(a, b, r, center, rotation, semi, expo,
+                                           _sq_iterations(a.dtype))
 
 
 SELECTION_ITERATIONS = 8  # the superquadric selection's golden-section steps (docstring)
 
 
 def _sq_selection(a, b, r, center, rotation, semi, expo):
-    return _sq._kernel(a, b, r, center, rotation, semi, expo, SELECTION_ITERATIONS).distance
+    return _sq.capsule_superquadric_kernel(a, b, r, center, rotation, semi, expo,
+                                           SELECTION_ITERATIONS).distance
 
 
 _EYE = np.eye(3)
 BOX = SolidKind("box", "boxes", _boxes.Box,
                 (("center", (3,)), ("rotation", (3, 3)), ("half_extents", (3,))),
                 (np.zeros(3), _EYE, np.zeros(3)),
-                _boxes._capsule_box, _box_selection, _boxes.check_box)
+                _boxes.capsule_box_kernel, _box_selection, _boxes.check_box)
 SUPERQUADRIC = SolidKind(
     "superquadric", "superquadrics", _sq.Superquadric,
     (("center", (3,)), ("rotation", (3, 3)), ("semi_axes", (3,)), ("exponents", (2,))),
@@ -206,7 +208,7 @@ def nearest(kind: SolidKind, x: Capsule, prims, mask, x_parts=None, d_all=None):
     (..., N, M)).
 
     Returns (index (..., N) int32, valid (..., N), (distance, point_x 3-tuple, point_y
-    3-tuple, normal 3-tuple)) like `geometry._nearest_components`: the selection by value (no
+    3-tuple, normal 3-tuple)) like `geometry.nearest_components`: the selection by value (no
     gradient through the choice), the winner's separation exact and differentiable; distance
     `NO_CONTACT` where no solid is valid. `x_parts`: x's endpoints (a, b) as 3-tuples of
     component arrays, which the exact separation then reads. `d_all`: `all_distances(kind,
@@ -217,7 +219,7 @@ def nearest(kind: SolidKind, x: Capsule, prims, mask, x_parts=None, d_all=None):
     if d_all is None:
         d_all = all_distances(kind, x, prims)
     d_all = jnp.where(mask, d_all, jnp.inf)
-    index, d_min = _argmin_last(d_all)  # (..., N)
+    index, d_min = argmin_last(d_all)  # (..., N)
     valid = jnp.isfinite(d_min)
     packed = jnp.broadcast_to(packed, (*index.shape[:-1], *packed.shape[-2:]))
     win = _unpacked(kind, jnp.take_along_axis(packed, index[..., None], axis=-2))  # (..., N)

@@ -473,7 +473,7 @@ def _implicit_direction(n, pa, pb, semi, p_out, p_in, end):
     return _unit3(chart(du, dv), n)
 
 
-def _kernel(a, b, r, center, rotation, semi, expo, iterations):
+def capsule_superquadric_kernel(a, b, r, center, rotation, semi, expo, iterations):
     """Separation of capsules (a, b, r) and superquadrics, all broadcast to one batch shape."""
     sg = jax.lax.stop_gradient
     dtype = a.dtype
@@ -523,7 +523,7 @@ def _kernel(a, b, r, center, rotation, semi, expo, iterations):
     return Separation(axis_distance - r, point_x, point_y, normal)
 
 
-_kernel_jit = jax.jit(_kernel, static_argnames="iterations")
+_kernel_jit = jax.jit(capsule_superquadric_kernel, static_argnames="iterations")
 
 
 def capsule_superquadric_separation(capsule: Capsule, sq: Superquadric,

@@ -41,16 +41,16 @@ import optax
 
 from jaxdmp import _checks, solids
 from jaxdmp.control import ControlConfig, Gains
-from jaxdmp.dmp import DMP, _as_dmp, check_stable
-from jaxdmp.geometry import NO_CONTACT, Capsule, _separation
+from jaxdmp.dmp import DMP, as_dmp, check_stable
+from jaxdmp.geometry import NO_CONTACT, Capsule, separation_kernel
 from jaxdmp.rollout import (
     Scenario,
     Trajectory,
-    _check_call,
-    _check_gains,
-    _check_scenario,
-    _rollout,
-    _without_empty_world,
+    check_gains,
+    check_rollout_call,
+    check_scenario,
+    rollout_kernel,
+    without_empty_world,
 )
 from jaxdmp.scenarios import split_key
 
@@ -142,7 +142,7 @@ def _ee_clearance(tr: Trajectory, sc: Scenario, dt, n_batch_dims):
     else:
         mask = sc.obstacles.mask
     pt = Capsule(x[..., None, :], x[..., None, :], jnp.zeros(x.shape[:-1] + (1,), dtype))
-    d = _separation(pt, caps).distance
+    d = separation_kernel(pt, caps).distance
     d = jnp.min(jnp.where(mask, d, jnp.asarray(NO_CONTACT, dtype)), axis=-1)
     for kind in solids.present(sc.obstacles):  # static solids: the same at every step
         prims, kmask = solids.block(sc.obstacles, kind, dtype)
@@ -209,7 +209,7 @@ def loss_terms(trajectory: Trajectory, scenario: Scenario, dt: float,
                          f"third difference), got shape {np.shape(trajectory.x)}")
     dt = _checks.as_scalar("dt", dt, positive=True)
     _check_weights(weights)
-    return _loss_terms_jit(trajectory, _without_empty_world(scenario), dt, weights)
+    return _loss_terms_jit(trajectory, without_empty_world(scenario), dt, weights)
 
 
 def _check_weights(weights) -> None:
@@ -234,9 +234,9 @@ def _check_steps_dt(dmp, gains, sc, steps, dt, arm, config, weights):
     if config.space != "cartesian":
         raise ValueError("config: the tuning loss measures the end effector against a "
                          "Cartesian goal; space='joint' rollouts are not tuned (yet)")
-    steps, dt = _check_call(dmp, gains, sc, steps, dt, arm, config)
+    steps, dt = check_rollout_call(dmp, gains, sc, steps, dt, arm, config)
     _check_weights(weights)
-    _check_scenario(sc, arm)
+    check_scenario(sc, arm)
     return steps, dt
 
 
@@ -370,8 +370,8 @@ def _check_sampled(dmp, gains, steps, dt, config, weights):
                          f"difference), got {steps}")
     steps = int(steps)
     dt = _checks.as_scalar("dt", dt, positive=True)
-    _as_dmp(dmp, None)
-    _check_gains(gains)
+    as_dmp(dmp, None)
+    check_gains(gains)
     check_stable(dmp, dt)
     if not isinstance(config, ControlConfig):
         raise TypeError(f"config: expected jaxdmp.ControlConfig, got {type(config).__name__}")
@@ -406,7 +406,7 @@ def _scene_pool(name, scenarios, dmp, gains, steps, dt, arm, config, weights, n_
     if not isinstance(sc0, Scenario):
         raise TypeError(f"{name}: expected a jaxdmp.Scenario, got {type(sc0).__name__}")
     steps, dt = _check_steps_dt(dmp, gains, sc0, steps, dt, arm, config, weights)
-    sc0 = _without_empty_world(sc0)
+    sc0 = without_empty_world(sc0)
     n = sc0.goal.shape[0]
     if n_families > 1:
         if info0 is None:
@@ -543,7 +543,7 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
         weights, gains, dmp = consts
         fam = family if multi else jnp.zeros_like(family)
         g, d = _apply(theta, gains, dmp, fam, arm_dims)
-        tr = _rollout(arm, d, g, sc, steps, dt, config, None, None, window)
+        tr = rollout_kernel(arm, d, g, sc, steps, dt, config, None, None, window)
         terms = _loss_terms(tr, sc, dt, weights)
         aux = {k: jnp.mean(v) for k, v in terms._asdict().items() if k != "min_clearance"}
         aux["collision_rate"] = jnp.mean((terms.min_clearance < 0).astype(dtype))
@@ -676,7 +676,7 @@ class Evaluation(NamedTuple):
 
 
 def _evaluate(arm, dmp, gains, sc, steps, dt, config, weights):
-    tr = _rollout(arm, dmp, gains, sc, steps, dt, config, None, None)
+    tr = rollout_kernel(arm, dmp, gains, sc, steps, dt, config, None, None)
     return _loss_terms(tr, sc, dt, weights)
 
 
@@ -716,7 +716,7 @@ def evaluate(gains: Gains, dmp: DMP, scenarios, steps: int, dt: float, *, arm=No
             n: jnp.take(getattr(dmp, n)[:, 0], family).reshape(shape) for n in ("K", "D")
             if jnp.ndim(getattr(dmp, n)) == 2 and jnp.shape(getattr(dmp, n))[1] == 1})
     steps, dt = _check_steps_dt(dmp, gains, sc, steps, dt, arm, config, weights)
-    terms = _evaluate_jit(arm, dmp, gains, _without_empty_world(sc), steps, dt, config, weights)
+    terms = _evaluate_jit(arm, dmp, gains, without_empty_world(sc), steps, dt, config, weights)
     means = {k: float(jnp.mean(v)) for k, v in terms._asdict().items()
              if k not in ("total", "min_clearance")}
     return Evaluation(float(jnp.mean(terms.total)),

@@ -70,7 +70,7 @@ def _meshcat():
 # ------------------------------------------------------------------------- array helpers
 
 
-def _as_capsule_np(c, name: str = "capsules"):
+def as_capsule_np(c, name: str = "capsules"):
     """(a, b, radius) as float64 NumPy arrays broadcast to batch shape (...), (..., 3).
 
     Accepts a `jaxdmp.Capsule` (or anything with `a`, `b`, `radius`) of NumPy or JAX arrays.
@@ -184,7 +184,7 @@ def draw_capsules(vis, capsules, path: str, color: int = ARM_COLORS[0], *,
     Returns:
         The node names (relative to `vis[path]`) that were drawn, in flattened order.
     """
-    a, b, r = _as_capsule_np(capsules)
+    a, b, r = as_capsule_np(capsules)
     a, b, r = a.reshape(-1, 3), b.reshape(-1, 3), r.reshape(-1)
     keep = np.ones(r.shape, bool) if mask is None else np.broadcast_to(
         np.asarray(mask, bool), np.shape(capsules.radius)).reshape(-1)
@@ -375,7 +375,7 @@ def animate_rollout(vis, link_capsules, obstacles=None, goal=None, ee_trail=None
         play, repetitions: passed to `set_animation`.
     """
     mc = _meshcat()
-    la, lb, lr = _as_capsule_np(link_capsules, "link_capsules")
+    la, lb, lr = as_capsule_np(link_capsules, "link_capsules")
     if lr.ndim == 2:
         la, lb, lr = la[:, None], lb[:, None], lr[:, None]
     if lr.ndim != 3:
@@ -385,7 +385,7 @@ def animate_rollout(vis, link_capsules, obstacles=None, goal=None, ee_trail=None
 
     oa = ob = None
     if obstacles is not None:
-        oa, ob, orad = _as_capsule_np(obstacles, "obstacles")
+        oa, ob, orad = as_capsule_np(obstacles, "obstacles")
         if orad.ndim == 1:
             oa, ob, orad = (np.broadcast_to(x, (n_t, *x.shape)) for x in (oa, ob, orad))
         if orad.ndim != 2 or orad.shape[0] != n_t:

@@ -303,15 +303,15 @@ def _coupling(x, v, center, rotation, semi, expo, mask, gains, c_min, max_coupli
 
 def _rollout(dmp, x0, goal, v0, center, rotation, semi, expo, mask, gains, dt, c_min,
              max_coupling, steps):
-    batch = _dmp._batch_shape(dmp, x0.shape[:-1], goal.shape[:-1], v0.shape[:-1],
-                              _batch(x0, v0, center, mask, gains))
+    batch = _dmp.dmp_batch_shape(dmp, x0.shape[:-1], goal.shape[:-1], v0.shape[:-1],
+                                 _batch(x0, v0, center, mask, gains))
     init = DMPState(jnp.broadcast_to(x0, (*batch, 3)), jnp.broadcast_to(v0, (*batch, 3)),
                     jnp.ones(batch, x0.dtype))
 
     def body(state, _):
         phi = _coupling(state.x, state.v, center, rotation, semi, expo, mask, gains, c_min,
                         max_coupling)
-        new = _dmp._step(dmp, state, goal, x0, dt, phi)
+        new = _dmp.dmp_step_kernel(dmp, state, goal, x0, dt, phi)
         return new, new
 
     _, traj = jax.lax.scan(body, init, None, length=steps)
@@ -525,7 +525,7 @@ def rollout(dmp: DMP, x0, goal, obstacles: Superquadric, mask, gains: Volumetric
     steps = _checks.as_int("steps", steps, minimum=1)
     dtype = _checks.float_dtype(_checks.as_float_array("x0", x0),
                                 _checks.as_float_array("goal", goal))
-    dmp = _dmp._as_dmp(dmp, dtype)
+    dmp = _dmp.as_dmp(dmp, dtype)
     if dmp.dim != 3:
         raise ValueError(f"dmp: expected a 3-dimensional DMP, got dim = {dmp.dim}")
     x0 = _point("x0", x0, dtype)
@@ -536,9 +536,9 @@ def rollout(dmp: DMP, x0, goal, obstacles: Superquadric, mask, gains: Volumetric
     c_min, max_coupling = _bound(c_min, max_coupling)
     dt = _checks.as_scalar("dt", dt, positive=True)
     _dmp.check_stable(dmp, dt)
-    _dmp._batch_shape(dmp, ("x0", x0.shape[:-1]), ("goal", goal.shape[:-1]),
-                      ("v0", v0.shape[:-1]), ("obstacles", c.shape[:-2]),
-                      ("mask", mask.shape[:-1]))
+    _dmp.dmp_batch_shape(dmp, ("x0", x0.shape[:-1]), ("goal", goal.shape[:-1]),
+                         ("v0", v0.shape[:-1]), ("obstacles", c.shape[:-2]),
+                         ("mask", mask.shape[:-1]))
     return _rollout_jit(dmp, x0, goal, v0, c, r, a, e, mask, gains, jnp.asarray(dt, dtype),
                         jnp.asarray(c_min, dtype), jnp.asarray(max_coupling, dtype),
                         steps=steps)

@@ -35,9 +35,9 @@ def gen3():
 def functional(gen3):
     chain, frames = gen3.chain, np.asarray(gen3.link_frames)
     return jaxdmp.FunctionalArm.create(
-        lambda q: kin._fk(chain, q, None)[frames],
+        lambda q: kin.chain_fk(chain, q, None)[frames],
         gen3.local_capsules, gen3.q_lower, gen3.q_upper, qd_max=gen3.qd_max,
-        ee_pose_fn=lambda q: kin._fk(chain, q, None)[gen3.ee_frame] @ gen3.tool,
+        ee_pose_fn=lambda q: kin.chain_fk(chain, q, None)[gen3.ee_frame] @ gen3.tool,
         link_names=gen3.link_names, self_pairs=gen3.self_pairs)
 
 
@@ -85,7 +85,7 @@ def test_capsules_match_table_and_fk(gen3, camera):
 def autodiff_link_jacobians(q):
     """(8, 6, 7) by forward-mode autodiff of the Gen3 FK (links 0-7)."""
     chain = jaxdmp.kinova_gen3()
-    fk = lambda x: kin._fk(chain, x, None)[:8]  # noqa: E731
+    fk = lambda x: kin.chain_fk(chain, x, None)[:8]  # noqa: E731
     rot = fk(q)[:, :3, :3]
     jv = jax.jacfwd(lambda x: fk(x)[:, :3, 3])(q)
     omega = jnp.einsum("fikj,flk->filj", jax.jacfwd(lambda x: fk(x)[:, :3, :3])(q), rot)
@@ -115,7 +115,7 @@ def test_point_jacobian_matches_autodiff(gen3):
     frames = np.asarray(gen3.link_frames)
 
     def world(x, link):  # (3, 3): the three local points on links[b] at x
-        t = kin._fk(gen3.chain, x, None)[frames][link]  # (3, 4, 4)
+        t = kin.chain_fk(gen3.chain, x, None)[frames][link]  # (3, 4, 4)
         return jnp.einsum("kij,kj->ki", t[:, :3, :3], local) + t[:, :3, 3]
 
     points = jax.jit(jax.vmap(world))(q, links)  # (2, 3, 3)
@@ -158,17 +158,17 @@ def test_controller_point_jacobians_match_autodiff(gen3, functional):
     local = jnp.asarray(np.random.default_rng(6).uniform(-0.05, 0.05, (gen3.n_links, 3)))
 
     def world(x):  # (L, 3): one local point on each link at x
-        t = kin._fk(gen3.chain, x, jnp.asarray(base))[frames]
+        t = kin.chain_fk(gen3.chain, x, jnp.asarray(base))[frames]
         return jnp.einsum("kij,kj->ki", t[:, :3, :3], local) + t[:, :3, 3]
 
     points = jax.vmap(world)(q)
     expected = jax.vmap(jax.jacfwd(world))(q)  # (2, L, 3, 7)
     tooled = jaxdmp.kinova_gen3_arm(tool=[0.01, -0.02, 0.12])  # the tool point path
-    traced_tool = jax.jit(lambda a: arm_mod._controller_kinematics(a, q, base).x)(tooled)
+    traced_tool = jax.jit(lambda a: arm_mod.controller_kinematics(a, q, base).x)(tooled)
     np.testing.assert_allclose(jnp.stack(traced_tool, -1),
                                tooled.kinematics(q, base).ee_pose[..., :3, 3], atol=1e-12)
     for model in (gen3, functional, tooled):
-        ck = arm_mod._controller_kinematics(model, q, base)
+        ck = arm_mod.controller_kinematics(model, q, base)
         full = model.kinematics(q, base)  # checked against pytorch-kinematics elsewhere
         np.testing.assert_allclose(dense(ck.ee_columns, full.ee_jacobian[..., :3, :].shape),
                                    full.ee_jacobian[..., :3, :], atol=1e-12)

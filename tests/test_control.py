@@ -16,7 +16,7 @@ import jaxdmp
 from jaxdmp.control import ControlConfig, gains
 from jaxdmp.field import BETA_PYDMP, GAMMA_PYDMP
 from jaxdmp.monitor import obstacles
-from jaxdmp.rollout import _rollout, rollout, scenario
+from jaxdmp.rollout import rollout, rollout_kernel, scenario
 from tests import oracles
 from tests.test_field import rodrigues_reference
 
@@ -282,7 +282,7 @@ def test_thousands_of_random_point_scenarios_are_finite():
 
     def loss(gamma, beta, K):
         dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", K=K)
-        tr = _rollout(None, dmp, gains(gamma=gamma, beta=beta), sc, 60, DT,
+        tr = rollout_kernel(None, dmp, gains(gamma=gamma, beta=beta), sc, 60, DT,
                                      ControlConfig(), None, None)
         return jnp.sum(tr.x) + jnp.sum(tr.clearance) + jnp.sum(tr.field), tr
 
@@ -444,7 +444,7 @@ def test_sphere_fast_path_and_remat_split_match_the_plain_capsule_scan(arm):
     the gains and the obstacles' centres (float64):
     - sphere obstacles (`Obstacles.spheres`, set by `obstacles`): the point-segment kernels,
       with remat (the default: FK and the nearest-sphere selection outside the recomputed part
-      of each step, `control._arm_prelude`);
+      of each step, `control.fk_and_sphere_selection`);
     - the same spheres as general capsules: the capsule kernels (checked against the oracle in
       test_geometry), with remat;
     - capsules without remat: the scan differentiates the plain step.
@@ -461,8 +461,8 @@ def test_sphere_fast_path_and_remat_split_match_the_plain_capsule_scan(arm):
         o = dataclasses.replace(obs, spheres=spheres,
                                 capsules=jaxdmp.Capsule(c, c, obs.capsules.radius))
         g = dataclasses.replace(gains(), gamma=theta[0], beta=theta[1])
-        tr = _rollout(arm, dmp, g, scenario(q0, x0 + 0.1, o), 12, ARM_DT,
-                      ControlConfig(avoidance="push", remat=remat), None, None)
+        tr = rollout_kernel(arm, dmp, g, scenario(q0, x0 + 0.1, o), 12, ARM_DT,
+                            ControlConfig(avoidance="push", remat=remat), None, None)
         return (jnp.sum(tr.x[-1] ** 2) + jnp.sum(tr.q[-1] ** 2)
                 + jnp.sum(jax.nn.softplus(-tr.clearance / 0.01))), tr
 
@@ -536,10 +536,11 @@ def test_damped_least_squares_against_numpy_including_singular_and_summed():
     """`_dls` on Jacobian columns (the damping added inside the adjugate solve, missing
     columns as zeros, the per-link sum by adds) against NumPy's
     J^T (J J^T + lambda^2 I)^-1 xdot, on random, rank-deficient and zero Jacobians, and
-    summed over a link axis; `_times` (J q) against NumPy; gradients by finite differences."""
+    summed over a link axis; `jacobian_times` (J q) against NumPy; gradients by finite
+    differences."""
     from jax.test_util import check_grads
 
-    from jaxdmp.control import _dls, _times
+    from jaxdmp.control import _dls, jacobian_times
 
     rng = np.random.default_rng(4)
     jac = rng.normal(size=(6, 5, 3, 7))
@@ -566,7 +567,7 @@ def test_damped_least_squares_against_numpy_including_singular_and_summed():
     summed = np.asarray(jax.jit(lambda j, x: dls(j, x, True))(jac, xdot))
     np.testing.assert_allclose(summed, ref.sum(axis=-2), rtol=1e-10, atol=1e-12)
     qd = rng.normal(size=(6, 5, 7))
-    jq = jnp.stack(_times(cols_of(jnp.asarray(jac)), [qd[..., n] for n in range(7)]), -1)
+    jq = jnp.stack(jacobian_times(cols_of(jnp.asarray(jac)), [qd[..., n] for n in range(7)]), -1)
     np.testing.assert_allclose(jq, np.einsum("...in,...n->...i", jac, qd), rtol=1e-12)
     check_grads(lambda j, x: dls(j, x, True), (jnp.asarray(jac[:2]), jnp.asarray(xdot[:2])),
                 order=1, modes=("fwd", "rev"), eps=1e-6)

@@ -338,7 +338,7 @@ def test_nearest_components_from_component_endpoints(spheres):
     """The controller's form: x's endpoints passed as component arrays (x_parts). Distances
     and witnesses against the brute-force oracle; gradients in the endpoint components by
     finite differences (fwd and rev, float64)."""
-    from jaxdmp.geometry import _nearest_components
+    from jaxdmp.geometry import nearest_components
 
     B, N, M = 2, 5, 9
     a1, b1, r1, c, rs, mask = links_and_spheres(B, N, M, 0.7, zero_link=1)
@@ -348,7 +348,7 @@ def test_nearest_components_from_component_endpoints(spheres):
 
     def run(pa, pb):
         x = Capsule(jnp.stack(pa, -1), jnp.stack(pb, -1), jnp.asarray(r1))
-        return _nearest_components(x, obs, jnp.asarray(mask)[:, None, :], spheres, (pa, pb))
+        return nearest_components(x, obs, jnp.asarray(mask)[:, None, :], spheres, (pa, pb))
 
     index, valid, (d, px, py, n) = jax.jit(run)(split(a1), split(b1))
     assert np.all(np.asarray(valid))
@@ -674,23 +674,23 @@ def test_perpendicular_unit_against_numpy():
 
 @pytest.mark.parametrize("m", [1, 5, 16, 4096, 5001])
 def test_argmin_tournament_carries_the_payload(m):
-    """`_argmin_last(d, payload)` against jnp.argmin and take_along_axis: ties keep the lower
+    """`argmin_last(d, payload)` against jnp.argmin and take_along_axis: ties keep the lower
     index, rows of inf (no candidate) give index 0, odd sizes are padded; from 4096 entries
     on the chunked path (a chunk length's multiple, and one padded)."""
-    from jaxdmp.geometry import CHUNKED_ARGMIN, _argmin_last
+    from jaxdmp.geometry import CHUNKED_ARGMIN, argmin_last
 
     assert (m >= CHUNKED_ARGMIN) == (m in (4096, 5001))
     rng = np.random.default_rng(m)
     d = rng.integers(0, 4 if m < 100 else 4000, size=(7, 3, m)).astype(float)  # many ties
     d[0, 0] = np.inf
     pay = tuple(rng.normal(size=(7, 3, m)) for _ in range(2))
-    idx, dmin, got = jax.jit(_argmin_last)(jnp.asarray(d), tuple(map(jnp.asarray, pay)))
+    idx, dmin, got = jax.jit(argmin_last)(jnp.asarray(d), tuple(map(jnp.asarray, pay)))
     want = np.argmin(d, axis=-1)
     np.testing.assert_array_equal(idx, want)
     np.testing.assert_array_equal(dmin, np.min(d, axis=-1))
     for g, p in zip(got, pay):
         np.testing.assert_array_equal(g, np.take_along_axis(p, want[..., None], -1)[..., 0])
-    idx2, dmin2 = _argmin_last(jnp.asarray(d))
+    idx2, dmin2 = argmin_last(jnp.asarray(d))
     np.testing.assert_array_equal(idx2, want)
 
 

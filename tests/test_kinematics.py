@@ -141,7 +141,7 @@ def autodiff_jacobians(chain):
     """q (dof,) -> (F, 6, dof) by forward-mode autodiff of the FK: linear rows from the
     origins, angular column j from vee(dR/dq_j R^T)."""
     def jac(q):
-        fk = lambda x: kin._fk(chain, x, None)  # noqa: E731
+        fk = lambda x: kin.chain_fk(chain, x, None)  # noqa: E731
         rot = fk(q)[:, :3, :3]
         jv = jax.jacfwd(lambda x: fk(x)[:, :3, 3])(q)
         drot = jax.jacfwd(lambda x: fk(x)[:, :3, :3])(q)  # (F, 3, 3, dof)
@@ -159,7 +159,8 @@ def test_jacobian_matches_autodiff_and_pytorch_kinematics(chain, pk_chain):
     reference = np.asarray(autodiff_jacobians(chain)(jnp.asarray(q)))  # (6, F, 6, dof)
     np.testing.assert_allclose(jac, reference[:, -1], atol=1e-12)
     poses = jaxdmp.forward_kinematics(chain, q)
-    every = jax.jit(lambda p: kin._jacobians(chain, p, tuple(range(9)), p[..., :3, 3]))(poses)
+    every = jax.jit(lambda p: kin.geometric_jacobians(chain, p, tuple(range(9)),
+                                                      p[..., :3, 3]))(poses)
     np.testing.assert_allclose(every, reference, atol=1e-12)
     # Joints below a frame do not move it.
     j = np.asarray(jaxdmp.jacobian(chain, q, "half_arm_1_link"))
@@ -172,7 +173,7 @@ def test_point_jacobian_matches_autodiff(chain):
     point = jnp.asarray([[0.01, -0.2, 0.03], [0.0, 0.0, 0.1], [-0.05, 0.02, 0.0]])
     jac = jaxdmp.jacobian(chain, q, "forearm_link", point=point)
     def world(x, p):
-        t = kin._fk(chain, x, None)[4]
+        t = kin.chain_fk(chain, x, None)[4]
         return t[:3, :3] @ p + t[:3, 3]
 
     np.testing.assert_allclose(jac[:, :3], jax.jit(jax.vmap(jax.jacfwd(world)))(q, point),
@@ -296,40 +297,40 @@ def test_tree_chain_and_prismatic_joint():
     jb = np.asarray(jaxdmp.jacobian(tree, q, "b"))
     assert np.all(jb[:, 2] == 0)  # joint of c does not move b
     np.testing.assert_allclose(jb[3:, 1], 0.0)  # a prismatic joint adds no angular velocity
-    fk_b = lambda x: kin._fk(tree, x, None)[2, :3, 3]  # noqa: E731
+    fk_b = lambda x: kin.chain_fk(tree, x, None)[2, :3, 3]  # noqa: E731
     np.testing.assert_allclose(jb[:3], jax.jit(jax.jacfwd(fk_b))(jnp.asarray(q)), atol=1e-12)
     # The FK's derivative rule (joint twists) against finite differences, forward and reverse
     # mode, second order too, in q and in a base pose.
     base = trans([0.3, -0.1, 0.2]) @ rx(0.3) @ rz(-0.5)
     # jitted: one compilation per derivative order and mode (eager runs one dispatch per op).
-    check_grads(jax.jit(lambda x, b: kin._fk(tree, x, b)), (jnp.asarray(q),
+    check_grads(jax.jit(lambda x, b: kin.chain_fk(tree, x, b)), (jnp.asarray(q),
                               jnp.asarray(base)), order=2, modes=("fwd", "rev"), eps=1e-5)
-    check_grads(jax.jit(lambda x: kin._fk(tree, x, None)), (jnp.asarray(q),), order=2,
+    check_grads(jax.jit(lambda x: kin.chain_fk(tree, x, None)), (jnp.asarray(q),), order=2,
                               modes=("fwd", "rev"), eps=1e-5)
     # A chain passed into jit (traced arrays) differentiates in q alike; in the chain's own
     # arrays it is refused rather than silently zero.
-    traced = jax.jit(jax.grad(lambda t, x: kin._fk(t, x, None)[2, 0, 3], argnums=1))(
+    traced = jax.jit(jax.grad(lambda t, x: kin.chain_fk(t, x, None)[2, 0, 3], argnums=1))(
         tree, jnp.asarray(q))
     np.testing.assert_allclose(traced, jb[0], atol=1e-12)
     with pytest.raises(NotImplementedError, match="origins or axes"):
-        jax.grad(lambda o: kin._fk(dataclasses.replace(tree, origins=o), jnp.asarray(q),
-                                   None)[2, 0, 3])(tree.origins)
+        jax.grad(lambda o: kin.chain_fk(dataclasses.replace(tree, origins=o), jnp.asarray(q),
+                                        None)[2, 0, 3])(tree.origins)
 
 
 def test_fk_components_and_their_derivatives(chain):
-    """`_fk(..., components=True)` (the controller's FK): the stacked poses' rows 0-2 as
+    """`chain_fk(..., components=True)` (the controller's FK): the stacked poses' rows 0-2 as
     (...) arrays; its derivative rule against finite differences (fwd and rev, second order,
     in q and in a moving base pose); point Jacobian columns from components against jacfwd."""
     q = jnp.asarray(random_q(3, seed=21))
     base = jnp.asarray(trans([0.3, -0.1, 0.2]) @ rx(0.3) @ rz(-0.5))
-    poses = np.asarray(kin._fk(chain, q, base))
-    comps = kin._fk(chain, q, base, components=True)
+    poses = np.asarray(kin.chain_fk(chain, q, base))
+    comps = kin.chain_fk(chain, q, base, components=True)
     assert len(comps) == chain.n_frames and all(len(f) == 3 and len(f[0]) == 4 for f in comps)
     got = np.stack([np.stack([np.stack(row, -1) for row in f], -2) for f in comps], -3)
     np.testing.assert_allclose(got, poses[..., :3, :], atol=1e-14)
 
     def flat(x, b):
-        out = kin._fk(chain, x, b, components=True)
+        out = kin.chain_fk(chain, x, b, components=True)
         return jnp.stack([v for f in out for row in f for v in row], -1)
 
     check_grads(jax.jit(lambda x: flat(x, None)), (q[0],), order=2, modes=("fwd", "rev"),
@@ -340,11 +341,11 @@ def test_fk_components_and_their_derivatives(chain):
     local = jnp.asarray([[0.01, -0.02, 0.03], [0.0, 0.05, -0.01], [0.02, 0.0, 0.1]])
 
     def points(x):  # (3 frames, 3)
-        t = kin._fk(chain, x, base)[np.asarray(frames)]
+        t = kin.chain_fk(chain, x, base)[np.asarray(frames)]
         return jnp.einsum("kij,kj->ki", t[:, :3, :3], local) + t[:, :3, 3]
 
     p = jax.vmap(points)(q)
-    cols = kin._point_jacobian_columns(chain, comps, frames, tuple(p[..., i] for i in range(3)))
+    cols = kin.point_jacobian_columns(chain, comps, frames, tuple(p[..., i] for i in range(3)))
     want = np.asarray(jax.vmap(jax.jacfwd(points))(q))  # (3, K, 3, dof)
     for j in range(chain.dof):  # columns left out must be zero
         got = np.stack(cols[j], -1) if j in cols else np.zeros(want.shape[:-2] + (3,))
@@ -377,7 +378,7 @@ def test_errors(chain):
 
 
 def test_component_fk_scan_and_tree_paths_against_hand_built_poses():
-    """`_fk(..., components=True)`: the scan over frames (serial chains: skewed axes, a
+    """`chain_fk(..., components=True)`: the scan over frames (serial chains: skewed axes, a
     prismatic joint, a fixed tip, with and without a base pose) and the loop (trees) against
     poses composed by hand with Rodrigues' formula; derivatives by finite differences."""
     def rot(axis, a):
@@ -410,13 +411,13 @@ def test_component_fk_scan_and_tree_paths_against_hand_built_poses():
                     parent = (np.eye(4) if b is None else b) if p < 0 else poses[p]
                     poses.append(parent @ local[f])
                 want.append(np.stack(poses))
-            comps = kin._fk(chain, jnp.asarray(qs), None if b is None else jnp.asarray(b),
-                            components=True)
+            comps = kin.chain_fk(chain, jnp.asarray(qs), None if b is None else jnp.asarray(b),
+                                 components=True)
             got = np.stack([np.stack([np.stack(row, -1) for row in f], -2) for f in comps], -3)
             np.testing.assert_allclose(got, np.stack(want)[..., :3, :], atol=1e-12)
 
         def flat(x, chain=chain):
-            return jnp.stack([v for f in kin._fk(chain, x, jnp.asarray(base), components=True)
+            return jnp.stack([v for f in kin.chain_fk(chain, x, jnp.asarray(base), components=True)
                               for row in f for v in row], -1)
 
         check_grads(jax.jit(flat), (jnp.asarray(qs[0]),), order=2, modes=("fwd", "rev"),

@@ -298,12 +298,12 @@ def test_imitation_targets_and_forcing_match_movement_primitives(learned):
     velocity allowed) are K times ours on every sample but the last, where it sets the
     acceleration to 0 (ours keeps the one-sided difference): measured 4e-12 on targets of
     77. Its ridge regression at coefficient 0 on its own targets is our least squares (its
-    weights to 1e-10 relative, through `jaxdmp.dmp._fit_weights`); the learned forcing terms
+    weights to 1e-10 relative, through `jaxdmp.dmp.fit_weights`); the learned forcing terms
     differ only through that last target: K f_ours vs f_mp along the demo, measured 1.1e-2
     (1.4e-4 relative)."""
     from movement_primitives.dmp._cartesian_dmp import determine_forces_quaternion
 
-    from jaxdmp.dmp import _fit_weights
+    from jaxdmp.dmp import fit_weights
 
     demo, p = learned
     t = np.arange(len(demo)) * DT
@@ -315,7 +315,7 @@ def test_imitation_targets_and_forcing_match_movement_primitives(learned):
     ref = mp_cartesian(10, True)
     ref.imitate(t, np.hstack([np.zeros((len(demo), 3)), demo]), allow_final_velocity=True)
     w_mp = ref.forcing_term_rot.weights_
-    fit = jax.jit(_fit_weights, static_argnames=("n_basis", "method"))
+    fit = jax.jit(fit_weights, static_argnames=("n_basis", "method"))
     w_on_mp_targets, _, _ = fit(jnp.asarray(F / K), s, jnp.asarray(alpha), jnp.asarray(0.8),
                                 jnp.asarray(0.0), n_basis=10, method="least_squares")
     np.testing.assert_allclose(K * np.asarray(w_on_mp_targets), w_mp, rtol=1e-8,

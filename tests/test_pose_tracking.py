@@ -52,13 +52,13 @@ def test_quaternion_from_matrix_against_pytransform3d():
               for a in (np.pi, np.pi - 1e-9, 1e-9, 0.0)
               for axis in np.eye(3)]
     mats = np.stack([pr.matrix_from_quaternion(q) for q in quats])
-    got = np.asarray(ori._from_matrix(jnp.asarray(mats)))
+    got = np.asarray(ori.quat_from_matrix(jnp.asarray(mats)))
     ref = np.stack([pr.quaternion_from_matrix(m) for m in mats])
     sign = np.sign(np.sum(got * ref, -1, keepdims=True))
     np.testing.assert_allclose(got, sign * ref, atol=1e-12)
     # Finite gradients at angle pi (the branch switch) and at the identity.
     for m in (mats[-12], np.eye(3)):
-        g = jax.jacobian(ori._from_matrix)(jnp.asarray(m))
+        g = jax.jacobian(ori.quat_from_matrix)(jnp.asarray(m))
         assert np.all(np.isfinite(np.asarray(g)))
 
 

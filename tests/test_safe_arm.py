@@ -18,7 +18,7 @@ import pytest
 
 import jaxdmp
 from jaxdmp.control import ControlConfig, gains
-from jaxdmp.rollout import _rollout, rollout, scenario
+from jaxdmp.rollout import rollout, rollout_kernel, scenario
 from jaxdmp.scenarios import GEN3_NOMINAL
 from tests import oracles
 
@@ -299,7 +299,7 @@ def test_rollout_gradient_through_the_qp_central_differences(arm):
 
     def loss(p):
         g = dataclasses.replace(base, gamma=p[0], xi=p[1], d_safe=p[2])
-        tr = _rollout(arm, dmp, g, sc, 12, DT, cfg, None, None)
+        tr = rollout_kernel(arm, dmp, g, sc, 12, DT, cfg, None, None)
         return jnp.sum(tr.q[-1] ** 2) + jnp.sum(tr.x[-1] * jnp.array([1.0, 2.0, 3.0]))
 
     p = jnp.array([35.0, 0.3, 0.03])
@@ -318,7 +318,7 @@ def test_self_rows_gradient_central_differences(arm):
     against central differences, at a folded configuration whose nearest pairs are apart;
     the rows against finite differences of the pairs' distances along random joint rates
     (d_dot = a . qdot, by the enumeration oracle)."""
-    from jaxdmp.arm import _controller_kinematics
+    from jaxdmp.arm import controller_kinematics
     from jaxdmp.control import _self_rows
 
     q0 = np.asarray(GEN3_NOMINAL) + np.array([0.3, 0.9, -0.4, 1.6, 0.5, 1.2, 0.2])
@@ -326,7 +326,7 @@ def test_self_rows_gradient_central_differences(arm):
     w = np.random.default_rng(3).normal(size=(len(pairs), 8))
 
     def f(q, k):
-        d, rows = _self_rows(_controller_kinematics(arm, q, None), pairs, 7, k)
+        d, rows = _self_rows(controller_kinematics(arm, q, None), pairs, 7, k)
         return d, rows
 
     def loss(q):

@@ -7,7 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdmp.safety import DamperGains, _safe_velocity, damper_gains, distance_rows, safe_velocity
+from jaxdmp.safety import (
+    DamperGains,
+    damper_gains,
+    distance_rows,
+    safe_velocity,
+    safe_velocity_kernel,
+)
 
 XI, DS, DI = 0.5, 0.02, 0.15
 R = 0.1  # sphere radius, centre at the origin
@@ -30,8 +36,8 @@ def _point_rollout(p0, v_nom, g, dt, steps):
 
     def step(p, _):
         rows, d = _point_rows(p)
-        qdot, relaxed = _safe_velocity(v_nom, None, rows, d, jnp.ones(d.shape, bool), p,
-                                       -qd, qd, lim, qd, g, 0.01, 16, 1e4)
+        qdot, relaxed = safe_velocity_kernel(v_nom, None, rows, d, jnp.ones(d.shape, bool), p,
+                                             -qd, qd, lim, qd, g, 0.01, 16, 1e4)
         return p + dt * qdot, (d[..., 0], qdot, relaxed)
 
     return jax.lax.scan(step, p0, None, length=steps)
@@ -125,9 +131,9 @@ def test_planar_two_link_arm_stops_at_d_safe(gains):
     def run(q0):
         def step(q, _):
             d, rows = geometry(q)
-            qdot, _ = _safe_velocity(jnp.array([0.8, 0.0]), None, rows, d[None],
-                                     jnp.ones(1, bool), q, -qd, qd, jnp.zeros(2, bool), qd,
-                                     gains, 0.01, 16, 1e4)
+            qdot, _ = safe_velocity_kernel(jnp.array([0.8, 0.0]), None, rows, d[None],
+                                           jnp.ones(1, bool), q, -qd, qd, jnp.zeros(2, bool), qd,
+                                           gains, 0.01, 16, 1e4)
             return q + dt * qdot, d
         return jax.lax.scan(step, q0, None, length=steps)
 
@@ -151,8 +157,8 @@ def test_joint_limit_start_outside_recovers_within_qd_max(gains):
     @jax.jit
     def run(q0):
         def step(q, _):
-            qdot, _ = _safe_velocity(jnp.array([1.0, 0.0, 0.0]), None, None, None, None, q,
-                                     lo, hi, jnp.ones(3, bool), qd, gains, 0.01, 16, 1e4)
+            qdot, _ = safe_velocity_kernel(jnp.array([1.0, 0.0, 0.0]), None, None, None, None, q,
+                                           lo, hi, jnp.ones(3, bool), qd, gains, 0.01, 16, 1e4)
             return q + dt * qdot, (q, qdot)
         return jax.lax.scan(step, q0, None, length=steps)
 
@@ -233,9 +239,9 @@ def test_degenerate_rows_no_nan():
 
     def f(nom, rows, dist, xi):
         gg = DamperGains(xi, g.d_safe, g.d_influence, g.xi_joint, g.q_safe, g.q_influence)
-        qdot, relaxed = _safe_velocity(nom, None, rows, dist, jnp.asarray(valid),
-                                       jnp.zeros(3), -qd, qd, jnp.zeros(3, bool), qd, gg,
-                                       0.01, 16, 1e4)
+        qdot, relaxed = safe_velocity_kernel(nom, None, rows, dist, jnp.asarray(valid),
+                                             jnp.zeros(3), -qd, qd, jnp.zeros(3, bool), qd, gg,
+                                             0.01, 16, 1e4)
         return qdot, relaxed
 
     qdot, relaxed = jax.jit(f)(*args, g.xi)

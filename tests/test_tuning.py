@@ -506,7 +506,7 @@ def test_truncated_backpropagation_matches_resumed_finite_differences():
     """window = w: the gradient of the final position through the last window only. The
     reference: the rollout's state at the last cut, resumed by `dmp_rollout` (an independent
     integrator) with K +- h, central differences; and without a window, the full gradient."""
-    from jaxdmp.rollout import _rollout
+    from jaxdmp.rollout import rollout_kernel
 
     f64 = jnp.float64
     dmp = jaxdmp.dmp_params(dim=3, dtype=f64)
@@ -518,8 +518,8 @@ def test_truncated_backpropagation_matches_resumed_finite_differences():
 
     def final(k, window):
         d = dataclasses.replace(dmp, K=k)  # D fixed: K alone enters the steps
-        tr = _rollout(None, d, gains(dtype=f64), sc, steps, dt, ControlConfig(), None, None,
-                      window)
+        tr = rollout_kernel(None, d, gains(dtype=f64), sc, steps, dt, ControlConfig(), None, None,
+                            window)
         return jnp.sum(tr.x[-1, 0] * weight), tr
 
     k0 = float(dmp.K)

@@ -632,12 +632,12 @@ def test_scaling_leaves_ordinary_separations_bit_identical():
     """The power-of-two scaling is exact: at ordinary magnitudes (float64) the public
     separation equals the raw, unscaled kernel (to a few ulps: XLA may fuse the scaled
     products differently)."""
-    from jaxdmp.geometry import _prepare, _separation
+    from jaxdmp.geometry import _prepare, separation_kernel
 
     rng = np.random.default_rng(0)
     x = Capsule(rng.normal(size=(64, 3)), rng.normal(size=(64, 3)), np.abs(rng.normal(size=64)))
     y = Capsule(rng.normal(size=(64, 3)), rng.normal(size=(64, 3)), np.abs(rng.normal(size=64)))
-    raw = jax.jit(lambda x, y: _separation(*_prepare(x, y)))(x, y)
+    raw = jax.jit(lambda x, y: separation_kernel(*_prepare(x, y)))(x, y)
     pub = jaxdmp.separation(x, y)
     np.testing.assert_allclose(pub.distance, raw.distance, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(pub.normal, raw.normal, rtol=1e-12, atol=1e-12)
