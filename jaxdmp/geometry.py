@@ -28,6 +28,7 @@ from jax.custom_derivatives import SymbolicZero
 
 from jaxdmp import _checks
 from jaxdmp._fusion import materialize
+from jaxdmp._vec import cross, dot, guarded_rsqrt, split, stack, tiny_length
 
 __all__ = [
     "Capsule",
@@ -62,7 +63,7 @@ class Capsule:
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
-        return _batch_shape(self)
+        return capsule_batch_shape(self)
 
     @property
     def dtype(self):
@@ -83,7 +84,7 @@ class Capsule:
         idx = index if isinstance(index, tuple) else (index,)
         # An Ellipsis would otherwise reach the xyz axis of the endpoints.
         pidx = (*idx, slice(None)) if any(i is Ellipsis for i in idx) else index
-        shape = _batch_shape(self)
+        shape = capsule_batch_shape(self)
         a = jnp.broadcast_to(jnp.asarray(self.a), (*shape, 3))
         b = jnp.broadcast_to(jnp.asarray(self.b), (*shape, 3))
         return Capsule(a[pidx], b[pidx], jnp.broadcast_to(jnp.asarray(self.radius), shape)[index])
@@ -172,7 +173,7 @@ def as_capsule(c, name: str = "capsule") -> Capsule:
     return Capsule(a, b, r)
 
 
-def _batch_shape(c: Capsule) -> tuple[int, ...]:
+def capsule_batch_shape(c: Capsule) -> tuple[int, ...]:
     return _checks.broadcast_batch("capsule fields", np.shape(c.a)[:-1], np.shape(c.b)[:-1],
                                    np.shape(c.radius))
 
@@ -182,7 +183,7 @@ def _prepare(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
     dtype = _checks.float_dtype(x.a, x.b, x.radius, y.a, y.b, y.radius)
 
     def fix(c):
-        shape = _batch_shape(c)
+        shape = capsule_batch_shape(c)
         return Capsule(jnp.broadcast_to(jnp.asarray(c.a, dtype), (*shape, 3)),
                        jnp.broadcast_to(jnp.asarray(c.b, dtype), (*shape, 3)),
                        jnp.broadcast_to(jnp.asarray(c.radius, dtype), shape))
@@ -193,23 +194,6 @@ def _prepare(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
 # --------------------------------------------------------------------- kernels (pure, jit)
 
 
-def _tiny_length(dtype) -> float:
-    """Length below which a segment or a separation vector counts as zero, metres.
-
-    Far below any physical scale yet large enough that 1/length cannot overflow in gradients.
-    """
-    return 1e-10 if jnp.finfo(dtype).bits <= 32 else 1e-20
-
-
-def _dot(u, v):
-    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
-
-
-def _split(x):
-    """(..., 3) -> tuple of three (...) component arrays (XLA vectorises them far better)."""
-    return x[..., 0], x[..., 1], x[..., 2]
-
-
 def _normal_equations(p1, d1, p2, d2, tiny_sq):
     """The scalars of the segment/segment problem and the clamped refit s -> (s, t).
 
@@ -218,8 +202,8 @@ def _normal_equations(p1, d1, p2, d2, tiny_sq):
     clamped and s re-solved for the clamped t.
     """
     r = tuple(p1[i] - p2[i] for i in range(3))
-    aa, ee, bb = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
-    cc, ff = _dot(d1, r), _dot(d2, r)
+    aa, ee, bb = dot(d1, d1), dot(d2, d2), dot(d1, d2)
+    cc, ff = dot(d1, r), dot(d2, r)
     deg1, deg2 = aa <= tiny_sq, ee <= tiny_sq
     inv_a = jnp.where(deg1, 0.0, 1.0 / jnp.where(deg1, 1.0, aa))
     inv_e = jnp.where(deg2, 0.0, 1.0 / jnp.where(deg2, 1.0, ee))
@@ -267,9 +251,9 @@ def _segment_params(p1, d1, p2, d2, tiny_sq):
     # parallel segments tie, and must resolve the same way in every fusion. The margin is the
     # rounding noise of |gap|^2, with gap components accurate to ~eps * coordinate magnitude.
     g_noise = 64.0 * eps * _magnitude(p1, d1, p2, d2)
-    g2_sq = _dot(g2, g2)
+    g2_sq = dot(g2, g2)
     margin = g_noise * (2.0 * jnp.sqrt(g2_sq) + g_noise)
-    clearly_better = _dot(g1, g1) < g2_sq - margin
+    clearly_better = dot(g1, g1) < g2_sq - margin
     take1 = (den > par_band) | clearly_better
     s = jnp.where(take1, s1, s2)
     t = jnp.where(take1, t1, t2)
@@ -282,14 +266,10 @@ def _segment_params(p1, d1, p2, d2, tiny_sq):
 
 def _unit_or(v, fallback, floor_sq):
     """v / |v| where |v|^2 > floor_sq, else `fallback` (3-tuples); safe under autodiff."""
-    vv = _dot(v, v)
+    vv = dot(v, v)
     ok = vv > floor_sq
-    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, vv, 1.0)), 0.0)
+    inv = guarded_rsqrt(vv, ok)
     return tuple(jnp.where(ok, v[i] * inv, fallback[i]) for i in range(3)), ok
-
-
-def _cross(u, v):
-    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
 
 
 def _perpendicular_unit(d, tiny_sq):
@@ -302,7 +282,7 @@ def _perpendicular_unit(d, tiny_sq):
     use_x = jnp.abs(d[0]) <= jnp.maximum(jnp.abs(d[1]), jnp.abs(d[2]))
     perp = (jnp.where(use_x, zero, -d[2]), jnp.where(use_x, d[2], zero),
             jnp.where(use_x, -d[1], d[0]))
-    n, _ = _unit_or(perp, (zero, zero, one), jnp.maximum((64.0 * eps) ** 2 * _dot(d, d), tiny_sq))
+    n, _ = _unit_or(perp, (zero, zero, one), jnp.maximum((64.0 * eps) ** 2 * dot(d, d), tiny_sq))
     return n
 
 
@@ -311,10 +291,10 @@ def _fallback_normal(d1, d2, tiny_sq):
     (or of d2), else +z. A cross product below its rounding floor counts as zero, so nearly
     collinear axes get the perpendicular, never a direction made of rounding noise."""
     eps = jnp.finfo(jnp.result_type(d1[0])).eps
-    aa, ee = _dot(d1, d1), _dot(d2, d2)
+    aa, ee = dot(d1, d1), dot(d2, d2)
     use1 = aa > tiny_sq  # a perpendicular of the first axis, else of the second
     d = tuple(jnp.where(use1, d1[i], d2[i]) for i in range(3))
-    n, _ = _unit_or(_cross(d1, d2), _perpendicular_unit(d, tiny_sq),
+    n, _ = _unit_or(cross(d1, d2), _perpendicular_unit(d, tiny_sq),
                     jnp.maximum((64.0 * eps) ** 2 * aa * ee, tiny_sq))
     return n
 
@@ -328,19 +308,18 @@ def _magnitude(p1, d1, p2, d2):
     return _max_abs(p1) + _max_abs(p2) + _max_abs(d1) + _max_abs(d2)
 
 
-def _separation(x: Capsule, y: Capsule) -> Separation:
-    return _stacked(_separation_components(
-        _split(x.a), _split(x.b), x.radius, _split(y.a), _split(y.b), y.radius))
+def separation_kernel(x: Capsule, y: Capsule) -> Separation:
+    return stacked_separation(separation_components(
+        split(x.a), split(x.b), x.radius, split(y.a), split(y.b), y.radius))
 
 
-def _stacked(sep) -> Separation:
+def stacked_separation(sep) -> Separation:
     """(distance, px, py, n) with 3-tuples of components -> Separation of (..., 3) arrays."""
     d, px, py, n = sep
-    stack = lambda c: jnp.stack(c, axis=-1)  # noqa: E731
     return Separation(d, stack(px), stack(py), stack(n))
 
 
-def _separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
+def separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
     """The separation kernel on component arrays: endpoints as 3-tuples of (...), radii (...).
     Returns (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple).
 
@@ -351,7 +330,7 @@ def _separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
     safety layer's self rows); off, the kernel stays one fusion (the monitor: 17 kernels
     fewer per call)."""
     dtype = jnp.result_type(p1[0])
-    tiny = _tiny_length(dtype)
+    tiny = tiny_length(dtype)
     tiny_sq = tiny * tiny
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
@@ -374,8 +353,8 @@ def _separation_components(p1, q1, r1, p2, q2, r2, barriers=False):
     sg = jax.lax.stop_gradient
     s0, t0, n0 = sg(s), sg(t), tuple(sg(c) for c in normal)
     gap0 = tuple(p2[i] + t0 * d2[i] - p1[i] - s0 * d1[i] for i in range(3))
-    norm0 = jnp.sqrt(sg(_dot(diff, diff)))
-    axis_distance = norm0 + _dot(gap0, n0) - sg(_dot(gap0, n0))
+    norm0 = jnp.sqrt(sg(dot(diff, diff)))
+    axis_distance = norm0 + dot(gap0, n0) - sg(dot(gap0, n0))
     distance = axis_distance - r1 - r2
 
     px = tuple(p1[i] + s * d1[i] + r1 * normal[i] for i in range(3))
@@ -389,11 +368,11 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     The lean form of `_segment_params`: the interior candidate alone, with the parallel
     branch only where den is in rounding noise (exact for parallel segments). For nearly
     parallel segments the value may exceed the true distance by ~eps / angle (a valid pair
-    either way); the winner is then recomputed exactly by `_separation`.
+    either way); the winner is then recomputed exactly by `separation_kernel`.
     """
-    tiny_sq = _tiny_length(x.dtype) ** 2
-    p1, q1 = _split(x.a), _split(x.b)
-    p2, q2 = _split(y.a), _split(y.b)
+    tiny_sq = tiny_length(x.dtype) ** 2
+    p1, q1 = split(x.a), split(x.b)
+    p2, q2 = split(y.a), split(y.b)
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     d2 = tuple(q2[i] - p2[i] for i in range(3))
     _, aa, ee, bb, cc, ff, fit = _normal_equations(p1, d1, p2, d2, tiny_sq)
@@ -402,39 +381,39 @@ def _pair_distance(x: Capsule, y: Capsule) -> jax.Array:
     s, t = fit(jnp.where(ok, jnp.clip((bb * ff - cc * ee) / jnp.where(ok, den, 1.0), 0.0,
                                       1.0), 0.0))
     gap = tuple(p2[i] + t * d2[i] - p1[i] - s * d1[i] for i in range(3))
-    return jnp.sqrt(_dot(gap, gap)) - x.radius - y.radius
+    return jnp.sqrt(dot(gap, gap)) - x.radius - y.radius
 
 
-def _inverse_length_sq(d):
+def inverse_length_sq(d):
     """1 / (d.d) for axes d (3-tuple of arrays), 0 for a sphere's zero axis (t = 0)."""
-    dd = _dot(d, d)
-    deg = dd <= _tiny_length(jnp.result_type(d[0])) ** 2
+    dd = dot(d, d)
+    deg = dd <= tiny_length(jnp.result_type(d[0])) ** 2
     return jnp.where(deg, 0.0, 1.0 / jnp.where(deg, 1.0, dd))
 
 
 def _off_axis(w, d, inv_dd):
     """w = points - axis starts (3-tuples), axes d, inv_dd = 1 / (d.d) (0: a zero axis) ->
     (t in [0, 1] of the closest axis point, the offset w - t d from it to the points)."""
-    t = jnp.clip(_dot(w, d) * inv_dd, 0.0, 1.0)
+    t = jnp.clip(dot(w, d) * inv_dd, 0.0, 1.0)
     return t, tuple(w[i] - t * d[i] for i in range(3))
 
 
-def _point_axis(x, a, d, inv_dd=None):
+def project_onto_axis(x, a, d, inv_dd=None):
     """Projection of points x (3-tuple of (...)) onto capsule axes a + t d, t in [0, 1]
     (3-tuples of (..., O)). Returns (axis points, gap = x - axis point, |gap|^2,
     1 / |gap| or 0 where the gap is below the tiny length), the components 3-tuples of
     (..., O). `inv_dd`, 1 / (d.d) or 0 for spheres, may be passed when the axes are fixed
     (a static world computes it once, outside the time loop)."""
-    tiny_sq = _tiny_length(jnp.result_type(x[0])) ** 2
+    tiny_sq = tiny_length(jnp.result_type(x[0])) ** 2
     w = tuple(x[i][..., None] - a[i] for i in range(3))
-    t, gap = _off_axis(w, d, _inverse_length_sq(d) if inv_dd is None else inv_dd)
-    gg = _dot(gap, gap)
+    t, gap = _off_axis(w, d, inverse_length_sq(d) if inv_dd is None else inv_dd)
+    gg = dot(gap, gap)
     ok = gg > tiny_sq
-    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, gg, 1.0)), 0.0)
+    inv = guarded_rsqrt(gg, ok)
     return tuple(a[i] + t * d[i] for i in range(3)), gap, gg, inv
 
 
-def _argmin_last(d, payload=None):
+def argmin_last(d, payload=None):
     """(argmin, min) over the last axis by a pairwise tournament of elementwise selects;
     with `payload` (a tuple of arrays of d's shape), also the payload's values at the
     argmin: (argmin, min, payload tuple).
@@ -468,18 +447,18 @@ def _argmin_last(d, payload=None):
     return idx[..., 0], d[..., 0], tuple(v[..., 0] for v in pay)
 
 
-CHUNKED_ARGMIN = 4096  # entries from which `_argmin_last` takes the chunked path
+CHUNKED_ARGMIN = 4096  # entries from which `argmin_last` takes the chunked path
 ARGMIN_CHUNK = 128  # its chunk length (the fastest of 64 - 1024 at 1e5 points, 2 cores)
 
 
 def _chunked_argmin_last(d, payload=None):
-    """`_argmin_last` for long axes (see there): chunk minima, then the tournament twice."""
+    """`argmin_last` for long axes (see there): chunk minima, then the tournament twice."""
     n, c = d.shape[-1], ARGMIN_CHUNK
     k = -(-n // c)
     blocks = jnp.pad(d, [(0, 0)] * (d.ndim - 1) + [(0, k * c - n)],
                      constant_values=jnp.inf).reshape(*d.shape[:-1], k, c)
-    j, _ = _argmin_last(jnp.min(blocks, axis=-1))  # the first chunk holding the minimum
-    i, d_min = _argmin_last(jnp.take_along_axis(blocks, j[..., None, None], axis=-2)[..., 0, :])
+    j, _ = argmin_last(jnp.min(blocks, axis=-1))  # the first chunk holding the minimum
+    i, d_min = argmin_last(jnp.take_along_axis(blocks, j[..., None, None], axis=-2)[..., 0, :])
     index = j * c + i
     if payload is None:
         return index, d_min
@@ -488,21 +467,21 @@ def _chunked_argmin_last(d, payload=None):
         for v in payload)
 
 
-def _expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
+def expand_pairs(x: Capsule, y: Capsule) -> tuple[Capsule, Capsule]:
     """x (..., N), y (..., M) -> x (..., N, 1), y (..., 1, M)."""
     xe = jax.tree.map(lambda v, k: jnp.expand_dims(v, k), x, Capsule(-2, -2, -1))
     ye = jax.tree.map(lambda v, k: jnp.expand_dims(v, k), y, Capsule(-3, -3, -2))
     return xe, ye
 
 
-def _nearest(x: Capsule, y: Capsule, mask, spheres: bool = False) -> Nearest:
-    index, valid, sep = _nearest_components(x, y, mask, spheres)
-    return Nearest(index, _stacked(sep), valid)
+def nearest_kernel(x: Capsule, y: Capsule, mask, spheres: bool = False) -> Nearest:
+    index, valid, sep = nearest_components(x, y, mask, spheres)
+    return Nearest(index, stacked_separation(sep), valid)
 
 
-def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_parts=None,
-                        selection=None):
-    """`_nearest` with the winners' separations left as component arrays: (index, valid,
+def nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_parts=None,
+                       selection=None):
+    """`nearest_kernel` with the winners' separations left as component arrays: (index, valid,
     (distance, point_x 3-tuple, point_y 3-tuple, normal 3-tuple)).
 
     `spheres` (static): every capsule of y is a sphere (a == b; `Obstacles.spheres`), so the
@@ -510,50 +489,50 @@ def _nearest_components(x: Capsule, y: Capsule, mask, spheres: bool = False, x_p
     `x_parts`: None, or x's endpoints (a, b) as 3-tuples of component arrays, which the
     exact separations then read (x is still read by the selection, without derivatives):
     a caller that differentiates through x gets its cotangents as components (no pads).
-    `selection` (spheres only): `_sphere_selection(x, y, mask)`, computed by the caller."""
+    `selection` (spheres only): `sphere_selection(x, y, mask)`, computed by the caller."""
     if spheres:
         return _nearest_spheres(x, y, mask, x_parts, selection)
-    index, valid, win = _nearest_candidates(x, y, mask)
+    index, valid, win = nearest_candidates(x, y, mask)
     lead, n_x = index.shape[:-1], x.radius.shape[-1]
     if x_parts is None:
-        xp = _unpacked(jnp.broadcast_to(_packed(x), (*lead, n_x, 7)))
+        xp = unpack_capsules(jnp.broadcast_to(pack_capsules(x), (*lead, n_x, 7)))
     else:
         shape = (*lead, n_x)
         xp = (*(tuple(jnp.broadcast_to(v, shape) for v in e) for e in x_parts),
               jnp.broadcast_to(x.radius, shape))
-    d, px, py, n = _separation_components(*xp, *_unpacked(win))
+    d, px, py, n = separation_components(*xp, *unpack_capsules(win))
     d = jnp.where(valid, d, jnp.asarray(NO_CONTACT, d.dtype))
     return index, valid, (d, px, py, n)
 
 
-def _packed(c: Capsule) -> jax.Array:
+def pack_capsules(c: Capsule) -> jax.Array:
     """Capsule (...) -> (..., 7) rows [a, b, radius]: one array to gather or concatenate
     (per-component gathers and concatenations each become a kernel of their own)."""
     return jnp.concatenate([c.a, c.b, c.radius[..., None]], axis=-1)
 
 
-def _unpacked(p):
+def unpack_capsules(p):
     """(..., 7) rows -> (a 3-tuple, b 3-tuple, radius) of component arrays (...)."""
     return (tuple(p[..., i] for i in range(3)), tuple(p[..., 3 + i] for i in range(3)),
             p[..., 6])
 
 
-def _nearest_candidates(x: Capsule, y: Capsule, mask):
-    """The selection half of `_nearest`: per x capsule the index of the nearest y (values
+def nearest_candidates(x: Capsule, y: Capsule, mask):
+    """The selection half of `nearest_kernel`: per x capsule the index of the nearest y (values
     only, never differentiated), whether one exists, and the winning y capsules packed as
-    (..., N, 7) rows (see `_packed`).
+    (..., N, 7) rows (see `pack_capsules`).
 
     Split out so that a caller can run the exact recompute of the winners in one kernel
     with other pairs (the monitor adds the self-collision pairs)."""
-    xe, ye = _expand_pairs(x, y)
+    xe, ye = expand_pairs(x, y)
     d_all = jax.lax.stop_gradient(_pair_distance(xe, ye))  # (..., N, M)
     if mask is not None:
         d_all = jnp.where(mask, d_all, jnp.inf)
-    index, d_min = _argmin_last(d_all)  # (..., N)
+    index, d_min = argmin_last(d_all)  # (..., N)
     valid = jnp.isfinite(d_min)
     # One packed gather: each consumer of `index` would otherwise get its own copy of the
     # all-pairs kernel.
-    packed = _packed(y)  # (..., M, 7)
+    packed = pack_capsules(y)  # (..., M, 7)
     packed = jnp.broadcast_to(packed, (*index.shape[:-1], *packed.shape[-2:]))
     return index, valid, jnp.take_along_axis(packed, index[..., None], axis=-2)
 
@@ -562,17 +541,17 @@ def _sphere_primal(p1, q1, r1, c, r2):
     """The sphere separation's values and what its tangent map reads (see
     `_sphere_separation_components`)."""
     dtype = jnp.result_type(p1[0])
-    tiny_sq = _tiny_length(dtype) ** 2
+    tiny_sq = tiny_length(dtype) ** 2
     eps = jnp.finfo(dtype).eps
     d1 = tuple(q1[i] - p1[i] for i in range(3))
     w = tuple(c[i] - p1[i] for i in range(3))
-    inv_dd = _inverse_length_sq(d1)
+    inv_dd = inverse_length_sq(d1)
     s, diff = _off_axis(w, d1, inv_dd)  # diff: axis point of x -> centre
-    vv = _dot(diff, diff)
+    vv = dot(diff, diff)
     floor_sq = jnp.maximum((64.0 * eps * (_max_abs(p1) + _max_abs(c) + _max_abs(d1))) ** 2,
                            tiny_sq)
     big = vv > floor_sq
-    inv = jnp.where(big, jax.lax.rsqrt(jnp.where(big, vv, 1.0)), 0.0)
+    inv = guarded_rsqrt(vv, big)
     ok = inv > 0.0  # = big; its consumers read the rsqrt's kernel, not the floor again
     fallback = lambda d: _perpendicular_unit(d, tiny_sq)  # noqa: E731
     fb = fallback(d1)
@@ -586,7 +565,7 @@ def _sphere_primal(p1, q1, r1, c, r2):
 
 @jax.custom_jvp
 def _sphere_separation_components(p1, q1, r1, c, r2):
-    """`_separation_components` for a sphere y (centre c 3-tuple, radius r2): the same
+    """`separation_components` for a sphere y (centre c 3-tuple, radius r2): the same
     results (the general kernel with q2 = p2 reduces to this projection) at a fraction of
     the cost. Returns (distance, point_x, point_y, normal).
 
@@ -611,14 +590,14 @@ def _sphere_separation_jvp(primals, tangents):
     keep = lambda v: materialize(v, like=s)  # noqa: E731
     dd1 = tuple(dq1[i] - dp1[i] for i in range(3))
     dw = tuple(dc[i] - dp1[i] for i in range(3))
-    ds = keep(jnp.where(inner, (_dot(dw, d1) + _dot(w, dd1) - 2.0 * s * _dot(d1, dd1))
+    ds = keep(jnp.where(inner, (dot(dw, d1) + dot(w, dd1) - 2.0 * s * dot(d1, dd1))
                         * inv_dd, 0.0))
     da = tuple(keep(dp1[i] + s * dd1[i] + ds * d1[i]) for i in range(3))
     ddiff = tuple(dc[i] - da[i] for i in range(3))
-    proj = _dot(n, ddiff)
+    proj = dot(n, ddiff)
     _, dfb = jax.jvp(fallback, (d1,), (dd1,))
     dn = tuple(keep(jnp.where(ok, (ddiff[i] - n[i] * proj) * inv, dfb[i])) for i in range(3))
-    ddist = proj + ds * _dot(n, d1)
+    ddist = proj + ds * dot(n, d1)
     dpx = [da[i] + r1 * dn[i] for i in range(3)]
     dpy = [dc[i] - r2 * dn[i] for i in range(3)]
     if not isinstance(dr1, SymbolicZero):
@@ -633,35 +612,35 @@ def _sphere_separation_jvp(primals, tangents):
 _sphere_separation_components.defjvp(_sphere_separation_jvp, symbolic_zeros=True)
 
 
-def _sphere_selection(x: Capsule, y: Capsule, mask):
+def sphere_selection(x: Capsule, y: Capsule, mask):
     """The selection half of `_nearest_spheres`: per x capsule the index of the nearest
     sphere of y (values only: x is not differentiated), whether one exists, and the
     winners' centres and radii (3-tuple + 1 of (..., N), differentiable in y)."""
     sg = jax.lax.stop_gradient
-    p = tuple(v[..., :, None] for v in _split(x.a))  # (..., N, 1)
+    p = tuple(v[..., :, None] for v in split(x.a))  # (..., N, 1)
     d = tuple((x.b[..., i] - x.a[..., i])[..., :, None] for i in range(3))
-    c = tuple(v[..., None, :] for v in _split(y.a))  # (..., 1, M)
-    _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, _inverse_length_sq(d))
+    c = tuple(v[..., None, :] for v in split(y.a))  # (..., 1, M)
+    _, g = _off_axis(tuple(c[i] - p[i] for i in range(3)), d, inverse_length_sq(d))
     # x's radius is the same for every candidate of a row: left out of the comparison.
-    d_all = sg(jnp.sqrt(_dot(g, g)) - y.radius[..., None, :])
+    d_all = sg(jnp.sqrt(dot(g, g)) - y.radius[..., None, :])
     if mask is not None:
         d_all = jnp.where(mask, d_all, jnp.inf)
     rows = tuple(jnp.broadcast_to(v[..., None, :], d_all.shape)
-                 for v in (*_split(y.a), y.radius))
-    index, d_min, win = _argmin_last(d_all, rows)  # (..., N)
+                 for v in (*split(y.a), y.radius))
+    index, d_min, win = argmin_last(d_all, rows)  # (..., N)
     # Each read by several kernels: computed once (forward -10% with the two below).
     valid = jnp.isfinite(materialize(d_min))
     return index, valid, tuple(materialize(v) for v in win)
 
 
 def _nearest_spheres(x: Capsule, y: Capsule, mask, x_parts=None, selection=None):
-    """`_nearest_components` for spheres y (..., M): the nearest by point-segment distances
+    """`nearest_components` for spheres y (..., M): the nearest by point-segment distances
     (~4x cheaper than the segment-segment kernel), the winners' centres and radii carried
     through the argmin tournament (a one-hot product or a gather cost more than the whole
     selection), and their exact separations by `_sphere_separation_components`.
-    `selection`: `_sphere_selection(x, y, mask)`, when the caller has it."""
-    index, valid, win = _sphere_selection(x, y, mask) if selection is None else selection
-    p1, q1 = (_split(x.a), _split(x.b)) if x_parts is None else x_parts
+    `selection`: `sphere_selection(x, y, mask)`, when the caller has it."""
+    index, valid, win = sphere_selection(x, y, mask) if selection is None else selection
+    p1, q1 = (split(x.a), split(x.b)) if x_parts is None else x_parts
     shape = jnp.broadcast_shapes(x.radius.shape, index.shape)
     p1, q1 = (tuple(jnp.broadcast_to(v, shape) for v in e) for e in (p1, q1))
     dist, px, py, n = _sphere_separation_components(p1, q1, x.radius, win[:3], win[3])
@@ -683,29 +662,29 @@ def _power_of_two(m):
 
 
 def _scaled_separation(x: Capsule, y: Capsule) -> Separation:
-    """`_separation` at any finite magnitude: each pair is scaled by a power of two (exact,
+    """`separation_kernel` at any finite magnitude: each pair is scaled by a power of two (exact,
     so the results are the kernel's own wherever nothing overflows) that brings its largest
     coordinate or radius into [1, 2) before the kernel squares anything, and scaled back.
     Without it, float32 gaps beyond ~1e19 m overflowed |gap|^2 (distance inf, a fallback
     normal)."""
-    parts = (*_split(x.a), *_split(x.b), x.radius, *_split(y.a), *_split(y.b), y.radius)
+    parts = (*split(x.a), *split(x.b), x.radius, *split(y.a), *split(y.b), y.radius)
     big = jnp.abs(parts[0])
     for v in parts[1:]:
         big = jnp.maximum(big, jnp.abs(v))
     up, down = _power_of_two(jax.lax.stop_gradient(big))
     scaled = lambda c: Capsule(c.a * down[..., None], c.b * down[..., None],  # noqa: E731
                                c.radius * down)
-    d, px, py, n = _separation(scaled(x), scaled(y))
+    d, px, py, n = separation_kernel(scaled(x), scaled(y))
     return Separation(d * up, px * up[..., None], py * up[..., None], n)
 
 
 _separation_jit = jax.jit(lambda x, y: _scaled_separation(*_prepare(x, y)))
-_pairwise_jit = jax.jit(lambda x, y: _scaled_separation(*_expand_pairs(*_prepare(x, y))))
-_nearest_jit = jax.jit(lambda x, y, mask, spheres: _nearest(*_prepare(x, y), mask, spheres),
+_pairwise_jit = jax.jit(lambda x, y: _scaled_separation(*expand_pairs(*_prepare(x, y))))
+_nearest_jit = jax.jit(lambda x, y, mask, spheres: nearest_kernel(*_prepare(x, y), mask, spheres),
                        static_argnums=3)
 
 
-def _all_spheres(c: Capsule) -> bool:
+def all_spheres(c: Capsule) -> bool:
     """True when every capsule of c is concretely a sphere (a == b)."""
     return (_checks.is_concrete(c.a) and _checks.is_concrete(c.b)
             and bool(np.array_equal(np.asarray(c.a), np.asarray(c.b))))
@@ -726,7 +705,7 @@ def separation(x: Capsule, y: Capsule) -> Separation:
         surfaces, and the unit `normal` (..., 3) from x towards y.
     """
     x, y = as_capsule(x, "x"), as_capsule(y, "y")
-    bx, by = _batch_shape(x), _batch_shape(y)
+    bx, by = capsule_batch_shape(x), capsule_batch_shape(y)
     if bx != by:
         _checks.broadcast_named(("x", bx), ("y", by))
     return _separation_jit(x, y)
@@ -734,7 +713,7 @@ def separation(x: Capsule, y: Capsule) -> Separation:
 
 def _check_sets(x, y):
     x, y = as_capsule(x, "x"), as_capsule(y, "y")
-    bx, by = _batch_shape(x), _batch_shape(y)
+    bx, by = capsule_batch_shape(x), capsule_batch_shape(y)
     for name, shape in (("x", bx), ("y", by)):
         if not shape:
             raise ValueError(f"{name}: needs a set axis (x (..., N) and y (..., M)), got a "
@@ -764,7 +743,7 @@ def nearest(x: Capsule, y: Capsule, mask=None) -> Nearest:
         or an empty y, M = 0) have distance NO_CONTACT, valid False and index 0.
     """
     x, y = _check_sets(x, y)
-    bx, by = _batch_shape(x), _batch_shape(y)
+    bx, by = capsule_batch_shape(x), capsule_batch_shape(y)
     if mask is not None:
         mask = _checks.as_array("mask", mask)
         if np.ndim(mask) == 0 or mask.dtype != np.bool_:
@@ -780,4 +759,4 @@ def nearest(x: Capsule, y: Capsule, mask=None) -> Nearest:
         y = Capsule(zero[..., None].repeat(3, -1), zero[..., None].repeat(3, -1), zero)
         mask = np.zeros((1,), bool)
     # Spheres for y (known here, from concrete values): the point-segment kernels.
-    return _nearest_jit(x, y, mask, _all_spheres(y))
+    return _nearest_jit(x, y, mask, all_spheres(y))
