@@ -192,6 +192,8 @@ class ControlConfig:
             one, a link squeezed between two obstacles closed on whichever was second (a
             held-out one-arm scene: the forearm and the first wrist link between two
             spheres, the nearest alternating step by step, 2 cm through d_s into contact).
+            With other arms (`other_arms`), the same for their links: 2 rows against the
+            nearest and the next nearest link of another arm, 1 against the nearest.
         self_safe: distance the self-collision dampers stop a pair at, m (their influence
             distance is d_influence - d_safe + self_safe): smaller than `Gains.d_safe`
             because some non-adjacent Gen3 capsules are never more than 2.7-3 cm apart
@@ -764,11 +766,25 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             d_rows.append(d2)
             valid_rows.append(valid2)
             near.append((index2, normal2))
+        arm_blocks = []  # (d, valid) of each block of rows against the other arms' links
         if split_rows:
             rows = jnp.concatenate(
                 [rows, 2.0 * distance_rows(arm_normal, kin.point_columns(arm_c), dof)], -2)
-            d_rows.append(arm_d)
-            valid_rows.append(arm_valid)
+            arm_blocks.append((arm_d, arm_valid))
+            if config.obstacle_rows == 2:
+                # The next nearest link of another arm too: with the nearest alone, a bracelet
+                # between the other arm's wrist and bracelet closed on whichever was second,
+                # the nearest alternating step by step (fig8_10's cell at K 1083: 3.7 mm deep).
+                arm_caps, arm_mask = block(n_obs, mask.shape[-1])
+                arm_others = arm_mask & (jnp.arange(arm_mask.shape[-1]) != arm_index[..., None])
+                _, arm_valid2, (arm_d2, arm_c2, _, arm_normal2) = nearest_components(
+                    links, arm_caps, arm_others, False, (kin.a, kin.b))
+                rows = jnp.concatenate(
+                    [rows, 2.0 * distance_rows(arm_normal2, kin.point_columns(arm_c2), dof)], -2)
+                arm_blocks.append((arm_d2, arm_valid2))
+            for arm_dk, arm_vk in arm_blocks:
+                d_rows.append(arm_dk)
+                valid_rows.append(arm_vk)
         solid_rows = []  # (kind, solid index, normal) of each solid row block, for the drift
         for kind, prims, k_mask, k_all, k_index, k_valid, k_d, k_c, k_normal in solid_near:
             # Each kind's rows, as the capsules'.
@@ -802,8 +818,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                 v_o = jnp.take_along_axis(ov, jnp.minimum(idx, n_obs - 1)[..., None], -2)
                 drift.append(jnp.where(idx < n_obs, sum(nrm[i] * v_o[..., i]
                                                         for i in range(3)), 0.0))
-            if split_rows:  # the other arms' rows: no drift (their own QP takes their half)
-                drift.append(jnp.zeros_like(arm_d))
+            for arm_dk, _ in arm_blocks:  # the other arms' rows: no drift (their QP takes
+                drift.append(jnp.zeros_like(arm_dk))  # their half)
             for kind, k_idx, nrm in solid_rows:
                 if n_all == n_obs:
                     drift.append(jnp.zeros_like(d_links))

@@ -190,6 +190,16 @@ def test_self_collision_dampers_keep_the_arm_off_itself(arm, runs):
     assert np.linalg.norm(x - SELF_GOALS[1]) < 0.01
 
 
+def _arm_pair_clearance(arm, q, bases):
+    """Smallest distance between the two arms' link capsules over joint trajectories q
+    (T, 2, dof), by exact enumeration of every link pair."""
+    a1, b1, r1 = _link_capsules(arm, q[:, 0], bases[0])
+    a2, b2, r2 = _link_capsules(arm, q[:, 1], bases[1])
+    return min(float(oracles.capsule_distances(a1[:, i], b1[:, i], r1[:, i], a2[:, j],
+                                               b2[:, j], r2[:, j]).min())
+               for i in range(a1.shape[1]) for j in range(a2.shape[1]))
+
+
 def test_two_arms_share_the_damper(arm):
     """fig8_10's phase 2: arm B's hand rises across arm A's path. With the safety layer the
     two arms' links never touch (brute force over the link pairs) and stay well apart; each
@@ -207,15 +217,34 @@ def test_two_arms_share_the_damper(arm):
     def worst(avoidance, g):
         tr = rollout(jaxdmp.dmp_params(), g, sc, STEPS, DT, arm=arm,
                      config=ControlConfig(avoidance=avoidance))
-        q = np.asarray(tr.q)  # (T, 2, 7)
-        a1, b1, r1 = _link_capsules(arm, q[:, 0], bases[0])
-        a2, b2, r2 = _link_capsules(arm, q[:, 1], bases[1])
-        return min(float(oracles.capsule_distances(a1[:, i], b1[:, i], r1[:, i], a2[:, j],
-                                                   b2[:, j], r2[:, j]).min())
-                   for i in range(a1.shape[1]) for j in range(a2.shape[1]))
+        return _arm_pair_clearance(arm, np.asarray(tr.q), bases)
 
     assert worst("ee", gains(gamma=0.0)) < 0.0
     assert worst("safe", gains()) >= 0.5 * D_SAFE
+
+
+def test_link_between_two_links_of_another_arm(arm):
+    """fig8_10's phase 1 (arm A moves past arm B, whose hand holds still) with a stiff DMP
+    (K 1083, the shipped stiffness): A's bracelet passes between B's wrist and bracelet.
+    With one damper row against the other arm (its nearest link) the nearest alternates
+    between those two links step by step and the bracelet closes on whichever is second,
+    into contact; with a row for the next nearest link too (`obstacle_rows=2`, the default)
+    every link pair stays at d_s (brute force over every link pair, exact enumeration)."""
+    from experiments import fig8_10_dual as d
+
+    bases = np.stack([np.eye(4), d.BASE_B])
+    hand_b = np.asarray(arm.kinematics(d.Q_B, bases[1]).ee_pose[:3, 3])
+    empty = jaxdmp.obstacles(jaxdmp.sphere(np.zeros((1, 3)), np.zeros(1)), np.zeros(1, bool))
+    sc = scenario(np.stack([d.Q0, d.Q_B]), np.stack([d.GOAL_A, hand_b]), empty, base=bases)
+    stiff = jaxdmp.dmp_params(K=1083.0)
+
+    def worst(rows):
+        tr = rollout(stiff, gains(), sc, 120, DT, arm=arm,
+                     config=ControlConfig(obstacle_rows=rows))
+        return _arm_pair_clearance(arm, np.asarray(tr.q), bases)
+
+    assert worst(1) < 0.0
+    assert worst(2) >= D_SAFE - 1e-3
 
 
 def test_link_between_an_obstacle_and_another_arm(arm):
