@@ -189,7 +189,7 @@ def summary(results, sets, fixed, neo=None) -> list[dict]:
                 "deeper than the start": int((m["deeper"] & ~free).sum()),
                 "min clearance m": float(np.min(m["min clearance"])),
                 "reachable": int(ok.sum()),
-                "goal rate (reachable)": float(reach.sum() / max(ok.sum(), 1)),
+                "goal rate (reachable)": float(reach.sum() / ok.sum()) if ok.any() else None,
                 "median time to goal s": float(np.nanmedian(m["time to goal"]))
                 if np.any(m["reached"]) else None,
                 "median path / straight": float(np.median(m["path ratio"])),
@@ -347,17 +347,29 @@ def main(quick: bool = False, neo: int = 0, with_cost: bool = True) -> dict:
            "seconds": time.perf_counter() - t0, "goals": GOALS}
     if neo_res is not None:
         out["neo"] = {k: v for k, v in neo_res.items() if k not in ("reached", "contact")}
-    safe = [r for r in rows if r["controller"] == "safe"]
-    out["safe worst contact rate"] = max(r["contact rate"] for r in safe
-                                         if r["contact rate"] is not None)
-    out["safe worst contact rate (avoidable)"] = max(
-        r["contact rate (avoidable)"] for r in safe if r["contact rate (avoidable)"] is not None)
-    out["safe worst goal rate"] = min(r["goal rate (reachable)"] for r in safe)
-    out["met contact rate"] = out["safe worst contact rate"] <= GOALS["contact rate"]
-    out["met goal rate"] = out["safe worst goal rate"] >= GOALS["goal rate"]
+    out["safety layer"] = safe_summary(rows, gain_sets)
     out["mujoco"] = mujoco_contacts(jaxdmp, arm, quick)
     if with_cost:
         out["cost"] = cost(jaxdmp, quick)
+    return out
+
+
+def safe_summary(rows, gain_sets) -> dict:
+    """Per gain set, the safety layer's worst contact rates and goal rate over the scene sets
+    (sets where no run reached the goal without contact have no goal rate), against GOALS."""
+    out = {}
+    for gname in gain_sets:
+        safe = [r for r in rows if r["controller"] == "safe" and r["gains"] == gname]
+        def worst(key, pick, safe=safe):
+            return pick(r[key] for r in safe if r[key] is not None)
+        res = {"worst contact rate": worst("contact rate", max),
+               "worst contact rate (avoidable)": worst("contact rate (avoidable)", max),
+               "worst goal rate": worst("goal rate (reachable)", min),
+               "sets without a reachable goal": [r["scenes"] for r in safe
+                                                 if r["goal rate (reachable)"] is None]}
+        res["met contact rate"] = res["worst contact rate"] <= GOALS["contact rate"]
+        res["met goal rate"] = res["worst goal rate"] >= GOALS["goal rate"]
+        out[gname] = res
     return out
 
 
@@ -413,10 +425,15 @@ def markdown(res: dict) -> str:
             "median path / straight"]
     md = [f"### Avoidance on held-out scenes ({res['steps']} steps of {res['dt s']} s, "
           "float32, capsule model)", "", timing.table(res["rows"], cols), ""]
-    md.append(f"safety layer: worst contact rate {res['safe worst contact rate']:.3f} "
-              f"({res['safe worst contact rate (avoidable)']:.3f} where avoidable) "
-              f"(goal <= {GOALS['contact rate']}), worst goal rate "
-              f"{res['safe worst goal rate']:.3f} (goal >= {GOALS['goal rate']})")
+    for gname, v in res["safety layer"].items():
+        none = v["sets without a reachable goal"]
+        md.append(f"safety layer, {gname} gains: worst contact rate {v['worst contact rate']:.3f} "
+                  f"({v['worst contact rate (avoidable)']:.3f} where avoidable) (goal <= "
+                  f"{GOALS['contact rate']}: {'met' if v['met contact rate'] else 'not met'}), "
+                  f"worst goal rate {v['worst goal rate']:.3f} (goal >= {GOALS['goal rate']}: "
+                  f"{'met' if v['met goal rate'] else 'not met'})"
+                  + (f"; no run reached the goal without contact in: {', '.join(none)}"
+                     if none else "") + "  ")
     if "neo" in res:
         md += ["", "NEO (roboticstoolbox-python): " + ", ".join(
             f"{k} {v}" for k, v in res["neo"].items())]

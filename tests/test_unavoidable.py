@@ -49,3 +49,27 @@ def test_a_sweep_through_the_base_is_unavoidable_and_the_others_are_not(arm):
 def test_a_static_world_has_no_unavoidable_scene(arm):
     sc = _scenes(arm, [[-0.05, 0.0, 0.08]], None)  # inside the base, but never moving
     np.testing.assert_array_equal(unavoidable(jaxdmp, arm, sc, STEPS), [False])
+
+
+def test_safe_summary_by_hand():
+    """The benchmark's per-gain-set verdict on hand-written rows: worst = max contact rate and
+    min goal rate over the safety layer's rows of that gain set (other controllers and gain
+    sets ignored; a set with no reachable goal, None, left out and named)."""
+    from benchmarks.avoidance import safe_summary
+
+    def row(scenes, ctrl, gains, contact, avoidable, goal):
+        return {"scenes": scenes, "controller": ctrl, "gains": gains, "contact rate": contact,
+                "contact rate (avoidable)": avoidable, "goal rate (reachable)": goal}
+
+    rows = [row("one", "safe", "tuned", 0.009, 0.002, 0.986),
+            row("two", "safe", "tuned", 0.0, 0.0, 0.95),
+            row("fig", "safe", "tuned", None, None, None),  # starts in contact, unreachable
+            row("one", "safe", "default", 0.011, 0.004, 0.82),
+            row("one", "ee", "tuned", 0.67, 0.66, 1.0)]
+    out = safe_summary(rows, {"tuned": None, "default": None})
+    t, d = out["tuned"], out["default"]
+    assert (t["worst contact rate"], t["worst contact rate (avoidable)"]) == (0.009, 0.002)
+    assert t["worst goal rate"] == 0.95 and t["sets without a reachable goal"] == ["fig"]
+    assert t["met contact rate"] and t["met goal rate"]  # 0.009 <= 0.01, 0.95 >= 0.95
+    assert d["worst contact rate"] == 0.011 and not d["met contact rate"]
+    assert d["worst goal rate"] == 0.82 and not d["met goal rate"]
