@@ -685,8 +685,9 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
 
         index, valid, (d, c, _, normal) = nearest_components(
             links, *block(0, n_obs), obs.spheres, (kin.a, kin.b))
+        arm_caps, arm_mask = block(n_obs, mask.shape[-1])
         arm_index, arm_valid, (arm_d, arm_c, _, arm_normal) = nearest_components(
-            links, *block(n_obs, mask.shape[-1]), False, (kin.a, kin.b))
+            links, arm_caps, arm_mask, False, (kin.a, kin.b))
         d_links = d  # the obstacles' rows; the clearance takes both
         d = jnp.minimum(d, arm_d)
         near_index = jnp.where(arm_d < d_links, arm_index + n_obs, index)
@@ -775,7 +776,6 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
                 # The next nearest link of another arm too: with the nearest alone, a bracelet
                 # between the other arm's wrist and bracelet closed on whichever was second,
                 # the nearest alternating step by step (fig8_10's cell at K 1083: 3.7 mm deep).
-                arm_caps, arm_mask = block(n_obs, mask.shape[-1])
                 arm_others = arm_mask & (jnp.arange(arm_mask.shape[-1]) != arm_index[..., None])
                 _, arm_valid2, (arm_d2, arm_c2, _, arm_normal2) = nearest_components(
                     links, arm_caps, arm_others, False, (kin.a, kin.b))
