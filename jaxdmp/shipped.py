@@ -16,8 +16,6 @@ from __future__ import annotations
 import json
 from importlib import resources
 
-import numpy as np
-
 __all__ = ["GAIN_KEYS", "load_tuned_gains", "shipped_K", "shipped_dmp", "shipped_gains"]
 
 # The keyword arguments of `jaxdmp.gains` a shipped file may set.
@@ -68,5 +66,5 @@ def shipped_dmp(dim: int = 3, dtype=None, **kwargs):
 
     K = shipped_K()
     if K is not None and "K" not in kwargs:
-        kwargs = {"K": K, "D": kwargs.pop("D", 2.0 * float(np.sqrt(K))), **kwargs}
+        kwargs = {"K": K, **kwargs}  # D None: dmp_params damps critically, 2 sqrt(K)
     return dmp_params(dim=dim, dtype=dtype, **kwargs)
