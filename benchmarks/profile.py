@@ -117,6 +117,9 @@ def main(argv=None) -> int:
     per = 1.0 / a.steps
     print(f"### top kernels, us per step ({a.kind}, {'gradient' if a.grad else 'forward'})")
     names = set(re.findall(r"^\s*(?:ROOT )?%([\w.\-]+) = ", hlo, re.M))
+    # A while loop's span holds its body's kernels: the total counts the kernels alone.
+    total = sum(us for k, us in kernel_us.items() if k in names and not k.startswith("while"))
+    print(f"{total * per:9.1f}  (every kernel but the while loops' spans)")
     for k, us in [kv for kv in kernel_us.most_common() if kv[0] in names][:a.top]:
         print(f"{us * per:9.1f}  {k}")
     print("### top source lines, us per step")

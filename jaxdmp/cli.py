@@ -27,7 +27,7 @@ from jaxdmp.shipped import load_tuned_gains, shipped_dmp, shipped_gains
 __all__ = ["EXPERIMENTS", "build_parser", "main"]
 
 EXPERIMENTS = {
-    "fig4_gamma": "Fig. 4: the same scene with gamma = 0, 35 (seed) and 1000 (published)",
+    "fig4_gamma": "Fig. 4: gamma = 0 / 35 in the seed's setting (eq. 6), a gamma / beta / K search",
     "fig5_field": "Fig. 5: steering field magnitude along a path past several obstacles",
     "fig6_7_paths": "Figs. 6-7: path through an obstacle field (views) and velocities",
     "fig8_10_dual": "Figs. 8-10: two Gen3 arms sharing a workspace, clearance between them",
