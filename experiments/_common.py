@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
 import sys
 import time
 
+import jax.numpy as jnp
 import numpy as np
 
 import jaxdmp
 
 __all__ = ["ARM_DT", "Q0", "dump_json", "ee_positions", "figure", "to_json", "parse_args", "report",
-           "sphere_obstacles", "time_to_goal", "yaw_pose"]
+           "K_SEED", "SEED_GAINS", "seed_arm", "seed_dmp", "sphere_obstacles", "time_to_goal",
+           "yaw_pose"]
 
 ARM_DT = 0.01  # control step of the arm experiments, s (the seed's loop ran at ~100-200 Hz)
 Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0])  # a Gen3 pose with the hand forward, rad
@@ -33,6 +36,28 @@ def parse_args(name: str, doc: str | None, argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     return args
+
+
+def seed_arm(arm):
+    """The arm of the seed's kinematic simulator: no joint speed limits (position limits kept,
+    the simulated arm cannot pass them either)."""
+    chain = dataclasses.replace(arm.chain, velocity=jnp.full_like(arm.chain.velocity, jnp.inf))
+    return dataclasses.replace(arm, chain=chain)
+
+
+K_SEED = 156.25  # the seed's eq. 6 leaves K and D open: the library's default, D = 2 sqrt(K)
+# The seed's figures state gamma = 35 (Fig. 4) and no beta: beta = 1, where gamma = 35 steers
+# the end effector clear in fig4_gamma's (gamma, beta) search (at the published 20/pi it
+# does not). The seed-setting runs of Figs. 5-10 use these.
+SEED_GAINS = {"gamma": jaxdmp.GAMMA_SEED, "beta": 1.0}
+
+
+def seed_dmp(K=K_SEED, shape=()):
+    """The seed's eq. 6 (`form="simplified"`, tau = 1) in 3-D, K broadcast to the DMP's batch
+    `shape` (scenes, or (scenes, arms) for arms), D = 2 sqrt(K) (critical)."""
+    k = np.broadcast_to(np.asarray(K, np.float64), shape)
+    return jaxdmp.dmp_params(dim=3, form="simplified",
+                             K=np.broadcast_to(k[..., None], k.shape + (3,)))
 
 
 def sphere_obstacles(centres, radii, mask=None, capacity=None) -> jaxdmp.Obstacles:

@@ -26,17 +26,19 @@ import dataclasses
 import os
 import time
 
-import jax.numpy as jnp
 import numpy as np
 
 import jaxdmp
 from experiments._common import (
     ARM_DT,
+    K_SEED,
     Q0,
     ee_positions,
     figure,
     parse_args,
     report,
+    seed_arm,
+    seed_dmp,
     sphere_obstacles,
     time_to_goal,
 )
@@ -59,7 +61,6 @@ SEED_CASES = ((0.0, jaxdmp.BETA_PYDMP), (jaxdmp.GAMMA_SEED, jaxdmp.BETA_PYDMP),
 GAMMA_GRID = (0.0, 5.0, 10.0, 20.0, 35.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
 BETA_GRID = (0.5, 1.0, 2.0, 3.0, 20.0 / np.pi, 10.0)
 K_GRID = (25.0, 50.0, 100.0, 156.25, 300.0, 600.0, 1000.0)
-K_SEED = 156.25  # chosen (the paper leaves K and D open); D = 2 sqrt(K)
 
 
 def scene(arm):
@@ -79,21 +80,6 @@ def scene(arm):
 def point_clearance(x, centres, radii):
     """(T, B, 3) paths -> (B,) smallest distance of the point to the spheres' surfaces, m."""
     return (np.linalg.norm(x[:, :, None] - centres, axis=-1) - radii).min(axis=(0, 2))
-
-
-def seed_arm(arm):
-    """The arm of the seed's kinematic simulator: no joint speed limits (position limits kept,
-    the simulated arm cannot pass them either)."""
-    chain = dataclasses.replace(arm.chain, velocity=jnp.full_like(arm.chain.velocity, jnp.inf))
-    return dataclasses.replace(arm, chain=chain)
-
-
-def seed_dmp(K, batch: int, arm: bool):
-    """The seed's eq. 6 (`form="simplified"`, tau = 1), K per scene (batch,), D = 2 sqrt(K);
-    for an arm the DMP's batch is (scenes, arms)."""
-    k = np.broadcast_to(np.asarray(K, np.float64), (batch,)).reshape((batch,) + (1,) * arm)
-    return jaxdmp.dmp_params(dim=3, form="simplified", K=np.broadcast_to(k[..., None],
-                                                                         k.shape + (3,)))
 
 
 def _run(arm, dmp, gains, x0, goal, centres, radii, steps, config=None):
@@ -129,8 +115,8 @@ def main(argv=None) -> dict:
     n_cases = len(SEED_CASES)
     g2 = jaxdmp.gains(gamma=np.array([g for g, _ in SEED_CASES]),
                       beta=np.array([b for _, b in SEED_CASES]))
-    px2, _ = _run(None, seed_dmp(K_SEED, n_cases, False), g2, x0, goal, centres, radii, steps)
-    ax2, arm_clear2 = _run(sarm, seed_dmp(K_SEED, n_cases, True), g2, x0, goal, centres, radii,
+    px2, _ = _run(None, seed_dmp(K_SEED, (n_cases,)), g2, x0, goal, centres, radii, steps)
+    ax2, arm_clear2 = _run(sarm, seed_dmp(K_SEED, (n_cases, 1)), g2, x0, goal, centres, radii,
                            steps, ee_only)
     labels = [f"γ = {g:g}, β = {b:.3g}" for g, b in SEED_CASES]
     seed = []
@@ -150,15 +136,16 @@ def main(argv=None) -> dict:
     gb = jaxdmp.gains(gamma=G, beta=B)
     heat_gb = {}
     for name, a, cfg in (("free_point", None, None), ("gen3_ee_only", sarm, ee_only)):
-        x, _ = _run(a, seed_dmp(K_SEED, G.size, a is not None), gb, x0, goal, centres, radii,
-                    steps, cfg)
+        shape = (G.size,) + (1,) * (a is not None)  # (scenes[, arms])
+        x, _ = _run(a, seed_dmp(K_SEED, shape), gb, x0, goal, centres, radii, steps, cfg)
         heat_gb[name] = point_clearance(x, centres, radii).reshape(gammas.size, betas.size)
     Kg, Bk = (v.ravel() for v in np.meshgrid(ks, betas, indexing="ij"))
     kb = jaxdmp.gains(gamma=jaxdmp.GAMMA_SEED, beta=Bk)
     heat_kb = {}
     for name, a, cfg in (("free_point", None, None), ("gen3_ee_only", sarm, ee_only)):
-        x, _ = _run(a, seed_dmp(Kg, Kg.size, a is not None), kb, x0, goal, centres, radii,
-                    steps, cfg)
+        shape = (Kg.size,) + (1,) * (a is not None)
+        x, _ = _run(a, seed_dmp(Kg.reshape(shape), shape), kb, x0, goal, centres, radii, steps,
+                    cfg)
         heat_kb[name] = point_clearance(x, centres, radii).reshape(ks.size, betas.size)
 
     # 3. The library's extensions on the same scene: Hoffmann DMP, the safety layer, the
