@@ -31,9 +31,11 @@ iteration, bound by the ~120 kernels' memory traffic (each reads and writes (k, 
 arrays), not by their launches. Hence two economies: the safety layer runs 8 iterations
 (its exact feasibility scaling keeps a truncated solve safe), and only the problems that
 need a solve get one: where the unconstrained minimiser -P^-1 c satisfies every row and
-bound it is the exact solution (one Cholesky), and the others are gathered into chunks of
-ceil(N / 4) and iterated chunk by chunk (`_solve_where_needed`; none when all are
-feasible, so one arm far from obstacles skips the iterations altogether).
+bound it is the exact solution (one Cholesky), where a single constraint is active its
+projection in P's metric is (`_one_active`: the farthest violated constraint, then a
+feasibility check), and the others are gathered into chunks of ceil(N / 4) and iterated
+chunk by chunk (`_solve_where_needed`; none when all are solved, so one arm far from
+obstacles, or near one, skips the iterations altogether).
 
 Infeasibility (a documented relaxation): every row of G x <= h is elastic,
     G x - e <= h,  e >= 0,  with the cost  penalty * sum(e)
@@ -182,21 +184,35 @@ def _chol(M):
     return jnp.stack(cols, axis=1), jnp.stack(invs, axis=0)
 
 
-def _chol_solve(L, inv, b):
-    """M^-1 b for `_chol`'s factor of M; b (n, ...). Column-oriented substitutions: one
-    vector operation per column."""
+def _lower_solve(L, inv, b):
+    """L^-1 b for `_chol`'s factor L (n, n, ...); b (n, ...) or (n, k, ...) (k right-hand
+    sides). Column-oriented forward substitution: one vector operation per column."""
     n = b.shape[0]
+    extra = b.ndim - inv.ndim  # the right-hand sides' axes between n and the batch
+    col = lambda v: v.reshape(v.shape[:1] + (1,) * extra + v.shape[1:])  # noqa: E731
     r, ys = b, []
     for j in range(n):  # L y = b
-        yj = r[j] * inv[j]
+        yj = r[j] * col(inv[j:j + 1])[0]
         ys.append(yj)
-        r = _once(r - L[:, j] * yj)
-    r, xs = jnp.stack(ys, axis=0), [None] * n
-    for j in reversed(range(n)):  # L^T x = y; column j of L^T is row j of L
+        r = _once(r - col(L[:, j]) * yj)
+    return jnp.stack(ys, axis=0)
+
+
+def _upper_solve(L, inv, y):
+    """L^-T y for `_chol`'s factor L; y (n, ...) (one right-hand side). Column j of L^T is
+    row j of L: backward substitution, one vector operation per column."""
+    n = y.shape[0]
+    r, xs = y, [None] * n
+    for j in reversed(range(n)):
         xj = r[j] * inv[j]
         xs[j] = xj
         r = _once(r - L[j] * xj)
     return jnp.stack(xs, axis=0)
+
+
+def _chol_solve(L, inv, b):
+    """M^-1 b for `_chol`'s factor of M; b (n, ...)."""
+    return _upper_solve(L, inv, _lower_solve(L, inv, b))
 
 
 def _outer_sum(G, d):
@@ -334,7 +350,8 @@ def _unconstrained(P, c, G, h, lb, ub, hl, hu, penalty):
     """The unconstrained minimiser -P^-1 c of each problem as an iterate of
     `_interior_point` (multipliers 0, slacks at their values, no elastic violation), and
     whether it satisfies every row and bound: there it is the exact solution (P is positive
-    definite), with no active set. Arrays batch-trailing, flattened to (..., N)."""
+    definite), with no active set. Arrays batch-trailing, flattened to (..., N). Also returns
+    P's Cholesky factor (L, 1 / diag L) for `_one_active`."""
     n = c.shape[0]
     dtype = c.dtype
     eps = float(jnp.finfo(dtype).eps)
@@ -346,6 +363,79 @@ def _unconstrained(P, c, G, h, lb, ub, hl, hu, penalty):
     zero_m, zero_n = jnp.zeros_like(h), jnp.zeros_like(c)
     state = (x, h - gx, zero_m, zero_m, zero_m + jnp.asarray(penalty, dtype),
              jnp.where(hu, ub - x, 1.0), zero_n, jnp.where(hl, x - lb, 1.0), zero_n)
+    return state, ok, (L, inv)
+
+
+def _one_active(x0, factor, G, h, lb, ub, hl, hu, penalty):
+    """The exact solution where it has a single active constraint, and where it holds.
+
+    Where the unconstrained minimiser x0 violates constraints, the solution with one active
+    constraint a.x <= b is x0's projection onto a.x = b in P's metric,
+        x = x0 - lam P^-1 a,   lam = (a.x0 - b) / (a^T P^-1 a) > 0,
+    and its hyperplane is the farthest, in that metric, of all x0 violates (the solution
+    lies on the feasible side of every other one: each is nearer). So the candidate is the
+    farthest violated constraint (rows, upper and lower bounds alike); where its projection
+    satisfies every constraint (to rounding) and lam stays below the elastic penalty, the
+    KKT conditions hold with that one multiplier: it is the solution, exactly. Elsewhere
+    (two or more active) the iterations decide. On the safety layer's 1024-arm rollout of
+    `benchmarks.rollouts` (100 steps) this path solves 32 % of the arm-steps, leaving 13 %
+    to iterate (46 % without it; default gains; shipped gains 26 %, leaving 11 % of 37 %).
+    Arrays batch-trailing, flattened (..., N); returns (the iterate as `_unconstrained`'s,
+    ok (N,))."""
+    L, inv = factor
+    n, m = x0.shape[0], h.shape[0]
+    dtype = x0.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    tiny = float(jnp.finfo(dtype).tiny) * 1e6
+    # w = L^-1 a for every constraint: the rows' (m, n, N -> n, m, N), the bounds' +-L^-1 e_j
+    # (the columns of L^-1); ||w||^2 = a^T P^-1 a.
+    eye = jnp.broadcast_to(_eye(n, L), L.shape)
+    w_bound = _lower_solve(L, inv, eye)  # (n, n, N): column j is L^-1 e_j
+    w_rows = _lower_solve(L, inv, jnp.swapaxes(G, 0, 1)) if m else None  # (n, m, N)
+    gx = _matvec(G, x0) if m else None
+    # (violation a.x0 - b, ||w||^2, w (n, N)): the rows, then each joint's upper and lower
+    # bound (absent bounds: never violated).
+    cands = [(gx[k] - h[k], _sum(w_rows[:, k] ** 2), w_rows[:, k]) for k in range(m)]
+    for j in range(n):
+        wj = w_bound[:, j]
+        nj = _sum(wj ** 2)
+        cands.append((jnp.where(hu[j], x0[j] - ub[j], -1.0), nj, wj))
+        cands.append((jnp.where(hl[j], lb[j] - x0[j], -1.0), nj, -wj))
+    # The farthest violated constraint (distance viol / ||w||), written out over the small
+    # axis (no reduce over it).
+    best = jnp.full(x0.shape[1:], -1.0, dtype)
+    pick = jnp.full(x0.shape[1:], -1, jnp.int32)
+    for i, (viol, norm2, _) in enumerate(cands):
+        dist = jnp.where(viol > 0, viol * jax.lax.rsqrt(jnp.maximum(norm2, tiny)), -1.0)
+        better = dist > best
+        best, pick = jnp.where(better, dist, best), jnp.where(better, i, pick)
+    chosen = [pick == i for i in range(len(cands))]
+    viol = sum(jnp.where(ch, v[0], 0.0) for ch, v in zip(chosen, cands))
+    norm2 = sum(jnp.where(ch, v[1], 0.0) for ch, v in zip(chosen, cands))
+    w = sum(jnp.where(ch, v[2], 0.0) for ch, v in zip(chosen, cands))
+    lam = _once(viol / jnp.maximum(norm2, tiny))
+    x = _once(x0 - lam * _upper_solve(L, inv, w))
+    # Every constraint at x, to rounding relative to its terms.
+    gx1 = _matvec(G, x) if m else jnp.zeros_like(h)
+    tol = 100.0 * eps
+    ok = (pick >= 0) & (norm2 > tiny) & (lam <= penalty)
+    if m:
+        scale_rows = 1.0 + jnp.abs(h) + _matvec(jnp.abs(G), jnp.abs(x))
+        ok &= jnp.all(gx1 - h <= tol * scale_rows, axis=0)
+    scale_x = 1.0 + jnp.abs(x)
+    ok &= jnp.all(~hu | (x - ub <= tol * (scale_x + jnp.abs(ub))), axis=0)
+    ok &= jnp.all(~hl | (lb - x <= tol * (scale_x + jnp.abs(lb))), axis=0)
+    # The iterate: the chosen constraint's multiplier lam, slack 0 (a floor: the iterations'
+    # slacks stay positive); every other multiplier 0 and slack at its value.
+    floor = jnp.asarray(tiny, dtype)
+    z = jnp.stack([jnp.where(chosen[k], lam, 0.0) for k in range(m)]) if m else jnp.zeros_like(h)
+    zu = jnp.stack([jnp.where(chosen[m + 2 * j], lam, 0.0) for j in range(n)])
+    zl = jnp.stack([jnp.where(chosen[m + 2 * j + 1], lam, 0.0) for j in range(n)])
+    wr = jnp.where(z > 0, floor, h - gx1)
+    wu = jnp.where(hu, jnp.where(zu > 0, floor, ub - x), 1.0)
+    wl = jnp.where(hl, jnp.where(zl > 0, floor, x - lb), 1.0)
+    zero_m = jnp.zeros_like(h)
+    state = (x, wr, z, zero_m, zero_m + jnp.asarray(penalty, dtype) - z, wu, zu, wl, zl)
     return state, ok
 
 
@@ -376,18 +466,21 @@ def _where_needed(fn, need, inputs, init):
 
 
 def _solve_where_needed(P, c, G, h, lb, ub, hl, hu, iterations, penalty):
-    """`_interior_point` run only on the problems whose unconstrained minimiser is infeasible
-    (`_where_needed`); the others keep it (exact). A safety layer's arms far from obstacles
+    """`_interior_point` run only on the problems that need it (`_where_needed`): where the
+    unconstrained minimiser is feasible it is the solution, where one constraint is active
+    `_one_active`'s projection is (both exact). A safety layer's arms far from obstacles
     (or at rest) need no solve: 40 % of a 1024-arm rollout's arm-steps needed one over its
     first 3 s, 31 % at 10 s (arms held by their dampers). Same iterate as `_interior_point`
-    per problem; arrays as there."""
+    per problem elsewhere; arrays as there."""
     batch = c.shape[1:]
     n = int(np.prod(batch, dtype=np.int64))
     flat = [_flat(v, k, n) for v, k in
             ((P, 2), (c, 1), (G, 2), (h, 1), (lb, 1), (ub, 1), (hl, 1), (hu, 1))]
-    state, ok = _unconstrained(*flat, penalty)
-    state = _where_needed(lambda *sub: _interior_point(*sub, iterations, penalty), ~ok, flat,
-                          state)
+    state, ok, factor = _unconstrained(*flat, penalty)
+    one, ok1 = _one_active(state[0], factor, *flat[2:], penalty)
+    state = tuple(jnp.where(ok1 & ~ok, u, v) for u, v in zip(one, state))
+    state = _where_needed(lambda *sub: _interior_point(*sub, iterations, penalty), ~(ok | ok1),
+                          flat, state)
     return tuple(v.reshape(v.shape[:-1] + batch) for v in state)
 
 

@@ -297,3 +297,85 @@ def test_only_infeasible_problems_are_iterated_in_chunks():
 
     free = solve_qp(P[loose], c[loose], G[loose], h[loose], lo[loose], hi[loose])
     np.testing.assert_allclose(np.asarray(free.x), unc[loose], rtol=1e-12, atol=1e-12)
+
+
+def _one_active_instances(seed):
+    """B problems whose solution has exactly one active constraint, built by hand around the
+    unconstrained minimiser x_u = -P^-1 c: kind 0, one row violated; kind 1, an upper bound
+    violated; kind 2, a lower bound; kind 3, two parallel rows violated, the farther one
+    active (its projection satisfies the nearer). Every other constraint is 1 beyond the
+    solution x* (the projection in P's metric, computed here in NumPy), so x* is the
+    solution: KKT with one multiplier lam = viol / (a^T P^-1 a) > 0."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(B, N, N))
+    P = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(N)
+    c = rng.normal(size=(B, N))
+    xu = -np.linalg.solve(P, c[..., None])[..., 0]
+    G = rng.normal(size=(B, M, N))
+    kind = np.arange(B) % 4
+    a = np.zeros((B, N))
+    b = np.zeros(B)
+    xs, lam = np.zeros((B, N)), np.zeros(B)
+    h = np.zeros((B, M))
+    lo, hi = np.full((B, N), -np.inf), np.full((B, N), np.inf)
+    for i in range(B):
+        j = i % N
+        if kind[i] in (0, 3):
+            a[i] = G[i, 0]
+            b[i] = a[i] @ xu[i] - rng.uniform(0.2, 1.0)
+        else:
+            a[i] = np.eye(N)[j] * (1.0 if kind[i] == 1 else -1.0)
+            b[i] = a[i] @ xu[i] - rng.uniform(0.2, 1.0)
+        u = np.linalg.solve(P[i], a[i])
+        lam[i] = (a[i] @ xu[i] - b[i]) / (a[i] @ u)
+        xs[i] = xu[i] - lam[i] * u
+        h[i] = G[i] @ xs[i] + 1.0
+        lo[i], hi[i] = xs[i] - 1.0, xs[i] + 1.0
+        if kind[i] in (0, 3):
+            h[i, 0] = b[i]
+        if kind[i] == 3:  # a parallel row, violated by x_u, nearer: satisfied at x*
+            G[i, 1] = G[i, 0]
+            h[i, 1] = 0.5 * (b[i] + a[i] @ xu[i])
+        if kind[i] == 1:
+            hi[i, j] = b[i]
+        if kind[i] == 2:
+            lo[i, j] = -b[i]
+    return (P, c, G, h, lo, hi), xs, lam, kind
+
+
+def test_one_active_constraint_exact_without_iterations():
+    """Where one constraint is active the solution is the projection of the unconstrained
+    minimiser (`jaxdmp.qp._one_active`): exact to rounding even with a single interior-point
+    iteration (which alone is far from converged on these problems), with the hand-derived
+    multiplier; quadprog agrees; the implicit gradient matches central differences."""
+    (P, c, G, h, lo, hi), xs, lam, kind = _one_active_instances(21)
+    sol = solve_qp(P, c, G, h, lo, hi, iterations=1)
+    np.testing.assert_allclose(np.asarray(sol.x), xs, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(_reference(P, c, G, h, lo, hi), xs, rtol=1e-8, atol=1e-8)
+    z, zl, zu = (np.asarray(v) for v in (sol.z, sol.z_lower, sol.z_upper))
+    got = np.where(kind == 1, zu.max(-1), np.where(kind == 2, zl.max(-1), z[:, 0]))
+    np.testing.assert_allclose(got, lam, rtol=1e-9)
+    assert np.all(z[kind == 3, 1] == 0.0) and not np.any(np.asarray(sol.relaxed))
+    # A generic instance set needs the iterations: one is not enough there (the check can
+    # fail), so the exactness above is the one-active path's.
+    many = _instances(22)
+    far = np.abs(np.asarray(solve_qp(*many, iterations=1).x) - _reference(*many)).max()
+    assert far > 1e-3
+
+    wts = np.random.default_rng(23).normal(size=(B, N))
+
+    def loss(c, h):
+        return jnp.sum(solve_qp(P, c, G, h, lo, hi, iterations=1).x * wts)
+
+    gc, gh = jax.grad(loss, argnums=(0, 1))(jnp.asarray(c), jnp.asarray(h))
+    step = 1e-6
+    for i in (0, 1, 2, 3):
+        for j in (0, 4):
+            e = np.zeros_like(c)
+            e[i, j] = step
+            fd = (float(loss(c + e, h)) - float(loss(c - e, h))) / (2 * step)
+            np.testing.assert_allclose(float(gc[i, j]), fd, rtol=1e-6, atol=1e-8)
+        e = np.zeros_like(h)
+        e[i, 0] = step
+        fd = (float(loss(c, h + e)) - float(loss(c, h - e))) / (2 * step)
+        np.testing.assert_allclose(float(gh[i, 0]), fd, rtol=1e-6, atol=1e-8)
