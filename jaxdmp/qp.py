@@ -147,6 +147,14 @@ def _min(x):
     return out
 
 
+def _all(x):
+    """All over the first (small) axis of a bool array, written out (see `_sum`)."""
+    out = x[0]
+    for i in range(1, x.shape[0]):
+        out = out & x[i]
+    return out
+
+
 def _matvec(A, v):
     """A v for A (r, k, ...), v (k, ...): the sum over k written out (no small reduce)."""
     out = A[:, 0] * v[0]
@@ -387,50 +395,55 @@ def _one_active(x0, factor, G, h, lb, ub, hl, hu, penalty):
     dtype = x0.dtype
     eps = float(jnp.finfo(dtype).eps)
     tiny = float(jnp.finfo(dtype).tiny) * 1e6
-    # w = L^-1 a for every constraint: the rows' (m, n, N -> n, m, N), the bounds' +-L^-1 e_j
-    # (the columns of L^-1); ||w||^2 = a^T P^-1 a.
+    # a^T P^-1 a = ||L^-1 a||^2 for every constraint: the rows' (L^-1 G^T: (n, m, N)), the
+    # bounds' (P^-1)_jj (the columns of L^-1). Constraint order: the m rows, the n upper
+    # bounds, the n lower bounds (absent bounds: never violated).
     eye = jnp.broadcast_to(_eye(n, L), L.shape)
-    w_bound = _lower_solve(L, inv, eye)  # (n, n, N): column j is L^-1 e_j
-    w_rows = _lower_solve(L, inv, jnp.swapaxes(G, 0, 1)) if m else None  # (n, m, N)
-    gx = _matvec(G, x0) if m else None
-    # (violation a.x0 - b, ||w||^2, w (n, N)): the rows, then each joint's upper and lower
-    # bound (absent bounds: never violated).
-    cands = [(gx[k] - h[k], _sum(w_rows[:, k] ** 2), w_rows[:, k]) for k in range(m)]
-    for j in range(n):
-        wj = w_bound[:, j]
-        nj = _sum(wj ** 2)
-        cands.append((jnp.where(hu[j], x0[j] - ub[j], -1.0), nj, wj))
-        cands.append((jnp.where(hl[j], lb[j] - x0[j], -1.0), nj, -wj))
-    # The farthest violated constraint (distance viol / ||w||), written out over the small
+    q_bound = _sum(_lower_solve(L, inv, eye) ** 2)  # (n, N)
+    parts_v = [jnp.where(hu, x0 - ub, -1.0), jnp.where(hl, lb - x0, -1.0)]
+    parts_q = [q_bound, q_bound]
+    if m:
+        parts_v.insert(0, _matvec(G, x0) - h)
+        parts_q.insert(0, _sum(_lower_solve(L, inv, jnp.swapaxes(G, 0, 1)) ** 2))
+    viol, q = _once(jnp.concatenate(parts_v)), _once(jnp.concatenate(parts_q))  # (K, N)
+    # The farthest violated constraint (distance viol / sqrt(q)), written out over the small
     # axis (no reduce over it).
-    best = jnp.full(x0.shape[1:], -1.0, dtype)
-    pick = jnp.full(x0.shape[1:], -1, jnp.int32)
-    for i, (viol, norm2, _) in enumerate(cands):
-        dist = jnp.where(viol > 0, viol * jax.lax.rsqrt(jnp.maximum(norm2, tiny)), -1.0)
-        better = dist > best
-        best, pick = jnp.where(better, dist, best), jnp.where(better, i, pick)
-    chosen = [pick == i for i in range(len(cands))]
-    viol = sum(jnp.where(ch, v[0], 0.0) for ch, v in zip(chosen, cands))
-    norm2 = sum(jnp.where(ch, v[1], 0.0) for ch, v in zip(chosen, cands))
-    w = sum(jnp.where(ch, v[2], 0.0) for ch, v in zip(chosen, cands))
-    lam = _once(viol / jnp.maximum(norm2, tiny))
-    x = _once(x0 - lam * _upper_solve(L, inv, w))
+    dist = _once(jnp.where(viol > 0, viol * jax.lax.rsqrt(jnp.maximum(q, tiny)), -1.0))
+    best, pick = dist[0], jnp.zeros(x0.shape[1:], jnp.int32)
+    for i in range(1, dist.shape[0]):
+        better = dist[i] > best
+        best, pick = jnp.where(better, dist[i], best), jnp.where(better, i, pick)
+    pick = jnp.where(best > 0, pick, -1)
+    take = lambda v: jnp.take_along_axis(v, jnp.maximum(pick, 0)[None], axis=0)[0]  # noqa: E731
+    # Its vector a: a row of G, or +-e_j.
+    joint = (pick - m) % n
+    sign = jnp.where(pick - m < n, 1.0, -1.0)
+    rows_n = np.arange(n).reshape((n,) + (1,) * (x0.ndim - 1))
+    a_vec = sign * (rows_n == joint).astype(dtype)
+    if m:
+        g_pick = jnp.take_along_axis(G, jnp.clip(pick, 0, m - 1)[None, None], axis=0)[0]
+        a_vec = jnp.where(pick < m, g_pick, a_vec)
+    q_pick = take(q)
+    lam = _once(take(viol) / jnp.maximum(q_pick, tiny))
+    x = _once(x0 - lam * _chol_solve(L, inv, _once(a_vec)))
     # Every constraint at x, to rounding relative to its terms.
     gx1 = _matvec(G, x) if m else jnp.zeros_like(h)
     tol = 100.0 * eps
-    ok = (pick >= 0) & (norm2 > tiny) & (lam <= penalty)
+    ok = (pick >= 0) & (q_pick > tiny) & (lam <= penalty)
     if m:
         scale_rows = 1.0 + jnp.abs(h) + _matvec(jnp.abs(G), jnp.abs(x))
-        ok &= jnp.all(gx1 - h <= tol * scale_rows, axis=0)
+        ok &= _all(gx1 - h <= tol * scale_rows)
     scale_x = 1.0 + jnp.abs(x)
-    ok &= jnp.all(~hu | (x - ub <= tol * (scale_x + jnp.abs(ub))), axis=0)
-    ok &= jnp.all(~hl | (lb - x <= tol * (scale_x + jnp.abs(lb))), axis=0)
+    ok &= _all(~hu | (x - ub <= tol * (scale_x + jnp.abs(ub))))
+    ok &= _all(~hl | (lb - x <= tol * (scale_x + jnp.abs(lb))))
     # The iterate: the chosen constraint's multiplier lam, slack 0 (a floor: the iterations'
     # slacks stay positive); every other multiplier 0 and slack at its value.
     floor = jnp.asarray(tiny, dtype)
-    z = jnp.stack([jnp.where(chosen[k], lam, 0.0) for k in range(m)]) if m else jnp.zeros_like(h)
-    zu = jnp.stack([jnp.where(chosen[m + 2 * j], lam, 0.0) for j in range(n)])
-    zl = jnp.stack([jnp.where(chosen[m + 2 * j + 1], lam, 0.0) for j in range(n)])
+    rows_m = np.arange(m).reshape((m,) + (1,) * (x0.ndim - 1))
+    z = jnp.where(rows_m == pick, lam, 0.0) if m else jnp.zeros_like(h)
+    bound = pick >= m
+    zu = jnp.where(bound & (sign > 0) & (rows_n == joint), lam, 0.0)
+    zl = jnp.where(bound & (sign < 0) & (rows_n == joint), lam, 0.0)
     wr = jnp.where(z > 0, floor, h - gx1)
     wu = jnp.where(hu, jnp.where(zu > 0, floor, ub - x), 1.0)
     wl = jnp.where(hl, jnp.where(zl > 0, floor, x - lb), 1.0)
