@@ -30,11 +30,11 @@ import time
 
 import numpy as np
 
+from jaxdmp.cli import seed_loop_s
+
 Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0], np.float32)
 OBSTACLES = (1, 4, 16, 64, 256, 1024, 4096)
 ARMS = (1, 8, 64, 512, 1024, 4096, 8192)
-SEED_POINTS = {"seed C++: 1 obstacle, 4.7 ms": (1, 4.7),
-               "seed C++: 40 obstacles, ~10 Hz": (40, 100.0)}
 COAL_MAX_PAIRS = 3000
 NUMPY_MAX_PAIRS = 2_000_000
 KERNEL = "link-obstacle nearest, capsules given"  # the function "ns per pair" refers to
@@ -323,6 +323,50 @@ def _legend_outside(fig, path):
     fig.savefig(path, dpi=150, bbox_inches="tight")
 
 
+def obstacle_plot(sweeps: dict, path: str) -> str:
+    """Time per step vs obstacle count: one panel per arm count (1 arm beside the seed's
+    law; the batch of arms on its own axes: its times are for all arms at once)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    series = (("whole monitor", "whole monitor (FK, link-obstacle, self) ms", "o", "-"),
+              ("link-obstacle (FK + nearest)", "link-obstacle (FK + nearest) ms", "s", "--"),
+              ("self-collision (FK + 21 pairs)", "self-collision (FK + 21 pairs) ms", "^", ":"))
+    fig = Figure(figsize=(6.0 * len(sweeps), 5.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(sweeps), squeeze=False)[0]
+    for ax, (key, rows) in zip(axes, sweeps.items()):
+        o = np.asarray([r["obstacles"] for r in rows], np.float64)
+        n_arms = rows[0]["arms"]
+        for i, (label, col, marker, ls) in enumerate(series):
+            ax.plot(o, [r[col] for r in rows], marker=marker, ls=ls, color=f"C{i}", ms=5,
+                    label=f"jaxdmp: {label}")
+        if n_arms == 1:
+            with_np = [r for r in rows if "numpy ms" in r]
+            ax.plot([r["obstacles"] for r in with_np], [r["numpy ms"] for r in with_np],
+                    marker="v", color="C3", ms=5, label="NumPy nearest (link-obstacle)")
+            if any("coal per-pair ms (extrapolated)" in r for r in rows):
+                ax.plot(o, [r.get("coal per-pair ms (extrapolated)", np.nan) for r in rows],
+                        marker="P", color="C4", ms=5,
+                        label="coal per pair from Python (link-obstacle)")
+            fine = np.geomspace(o.min(), o.max(), 100)
+            ax.plot(fine, [1e3 * seed_loop_s(v) for v in fine], color="0.35", lw=2, ls="-.",
+                    label="seed: Table I rows, linear law (whole loop)")
+            ylabel = "time per monitoring step, one arm [ms]"
+        else:
+            ylabel = f"time per call, all {n_arms} arms at once [ms]"
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("obstacles (spheres) per arm")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{key}: monitor step vs obstacles (Gen3, float32, CPU)", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
+                  frameon=False)
+    fig.savefig(path, dpi=150)
+    return path
+
+
 def plots(res, out_dir):
     try:
         from jaxdmp import plots as jplots
@@ -330,28 +374,8 @@ def plots(res, out_dir):
         return []
     paths = []
     os.makedirs(out_dir, exist_ok=True)
-    ys = {}
-    for key, rows in res["obstacles"].items():
-        o = [r["obstacles"] for r in rows]
-        ys[f"{key}: whole monitor"] = (o, [r["whole monitor (FK, link-obstacle, self) ms"]
-                                           for r in rows])
-        ys[f"{key}: link-obstacle (FK + nearest)"] = (o, [r["link-obstacle (FK + nearest) ms"]
-                                                          for r in rows])
-        ys[f"{key}: self-collision"] = (o, [r["self-collision (FK + 21 pairs) ms"]
-                                            for r in rows])
-        if key.startswith("1 arm"):
-            ys[f"{key}: NumPy nearest"] = (
-                [r["obstacles"] for r in rows if "numpy ms" in r],
-                [r["numpy ms"] for r in rows if "numpy ms" in r])
-            if any("coal per-pair ms (extrapolated)" in r for r in rows):
-                ys[f"{key}: coal per pair from Python"] = (
-                    o, [r.get("coal per-pair ms (extrapolated)", np.nan) for r in rows])
-    xs = sorted({x for v in ys.values() for x in v[0]})
     p = os.path.join(out_dir, "scaling_obstacles.png")
-    fig = jplots.plot_scaling(xs, ys, "obstacles", "time per monitoring step [ms]",
-                              reference_points=SEED_POINTS, figsize=(7.0, 6.5),
-                              title="Monitor step vs obstacle count (Gen3, float32, CPU)")
-    _legend_outside(fig, p)
+    obstacle_plot(res["obstacles"], p)
     paths.append(p)
     rows = res["arms"]
     a = [r["arms"] for r in rows]
@@ -367,9 +391,10 @@ def plots(res, out_dir):
                                [r["numpy ms"] for r in rows if "numpy ms" in r])
     p = os.path.join(out_dir, "scaling_arms.png")
     n_obs = rows[0]["obstacles"]
+    seed = f"seed: 1 arm, {n_obs} obstacles (Table I rows, linear law)"
     fig = jplots.plot_scaling(a, ys, "arms (scenes of one Gen3)", "time per step [ms]",
-                              reference_points={"seed C++: 1 arm, 40 obstacles, ~10 Hz":
-                                                (1, 100.0)}, figsize=(7.0, 6.0),
+                              reference_points={seed: (1, 1e3 * seed_loop_s(n_obs))},
+                              figsize=(7.0, 6.0),
                               title=f"Monitor step vs arm count ({n_obs} obstacles each)")
     _legend_outside(fig, p)
     paths.append(p)

@@ -9,17 +9,24 @@ device-resident inputs; `block_until_ready`), then batched with `jaxdmp.monitor`
 scenes of one arm and 64 obstacles. float32. Compile times are reported apart.
 
 Goal (issue 4): one arm, 40 obstacles, the whole monitoring step (FK, link-obstacle, self)
-<= 50 us per call (> 20 kHz; the seed: ~10 Hz). "whole loop" is what the seed's loop computes:
-FK, per link the nearest obstacle's distance and both witness points, and the self-pair
-distances and witness points (`Monitor.distances()`, 7 arrays); "whole loop + kinematics" also
-returns the poses and Jacobians (the full `MonitorResult`, 18 arrays). The profile section
-breaks the call down: the validation of the public function, NumPy against device inputs, the
-arm as a jit argument against a constant, the number of outputs; process settings are
-measured in subprocesses (XLA flags, `jaxdmp.synchronous_dispatch()`, one CPU).
+<= 50 us per call (> 20 kHz; the seed's Table I rows: 12.5 ms, 80 Hz). "whole loop" is what
+the seed's loop computes: FK, per link the nearest obstacle's distance and both witness
+points, and the self-pair distances and witness points (`Monitor.distances()`, 7 arrays);
+"whole loop + kinematics" also returns the poses and Jacobians (the full `MonitorResult`, 18
+arrays). The profile section breaks the call down: the validation of the public function,
+NumPy against device inputs, the arm as a jit argument against a constant, the number of
+outputs; process settings are measured in subprocesses (XLA flags,
+`jaxdmp.synchronous_dispatch()`, one CPU).
 
 Variants of one scene are timed interleaved, call by call (other processes load these CPUs),
 and, in the process-settings section, also as a real-time loop runs: one call repeated;
 medians are reported, minima kept in the JSON.
+
+The seed's numbers are its Table I rows (one sphere; `jaxdmp.cli.SEED_TABLE_I_S`); its loop is
+their sum, update pose + distance to obstacles + distance to own links (2.38 ms), and at 40
+spheres the distance to obstacles is 40 x its one-sphere row, the linear law the paper states
+(loop 12.5 ms; `jaxdmp.cli.seed_loop_s`). Each row names the figures it uses ("seed source").
+The paper's text (4.7 ms, ~200 Hz; ~10 Hz at 40 obstacles) is quoted, not compared with.
 """
 
 from __future__ import annotations
@@ -32,16 +39,9 @@ import time
 
 import numpy as np
 
-# Seed Table I (C++, i5-7200U), seconds. The 40-obstacle loop rate is from the seed's text.
-SEED_S = {
-    "init arm and monitor": 1.03831e-3,
-    "add a sphere": 2.76e-6,
-    "update pose": 128.71e-6,
-    "distance to obstacles": 260.22e-6,
-    "distance between own links": 1.99209e-3,
-    "whole loop": 4.7e-3,
-}
-SEED_LOOP_40_S = 0.1  # ~10 Hz at 40 obstacles
+from jaxdmp.cli import SEED_TABLE_I_ROWS, SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
+
+OPERATIONS = (*SEED_TABLE_I_S, "whole loop")  # the seed's five operations and their loop
 GOAL_S = 50e-6
 Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0], np.float32)
 
@@ -62,6 +62,20 @@ def spheres(n, seed=0, batch=()):
     c = rng.uniform([-0.8, -0.8, 0.0], [0.8, 0.8, 1.2], (*batch, n, 3)).astype(np.float32)
     r = rng.uniform(0.03, 0.1, (*batch, n)).astype(np.float32)
     return c, r
+
+
+def seed_figure(name: str, n_obs: int):
+    """(seed seconds, the paper's row name, which of its figures) of one operation at n_obs
+    spheres: Table I rows; the distance to obstacles n_obs x its one-sphere row (the paper's
+    linear law); the loop = update pose + distance to obstacles + distance to own links."""
+    if name == "whole loop":
+        return (seed_loop_s(n_obs), "(sum of three rows)",
+                f"Table I: Update the arm position + {n_obs} x Distance to obstacle + "
+                "Distance to self links" + (" (linear law)" if n_obs > 1 else ""))
+    paper, t = SEED_TABLE_I_ROWS[name], SEED_TABLE_I_S[name]
+    if name == "distance to obstacles" and n_obs > 1:
+        return n_obs * t, paper, f"Table I row x {n_obs} (the paper's linear law)"
+    return t, paper, "Table I row" + (" (1 object)" if name == "add a sphere" else "")
 
 
 def _us(t):
@@ -151,12 +165,10 @@ def _one_arm(n_obs, quick, jax, jnp, jaxdmp):
         reps, mt)
 
     rows = []
-    for name in SEED_S:
-        seed = SEED_S[name] if (n_obs == 1 or name not in ("whole loop", "distance to obstacles")
-                                ) else None
-        if name == "whole loop" and n_obs == 40:
-            seed = SEED_LOOP_40_S
+    for name in OPERATIONS:
+        seed, paper_row, source = seed_figure(name, n_obs)
         row = {"scene": f"1 arm, {n_obs} sphere{'s' if n_obs > 1 else ''}", "operation": name,
+               "paper row": paper_row, "seed source": source,
                "seed us": seed * 1e6 if seed else None,
                "front us": _us(front[name]),
                "pure us": _us(pure[name]) if name in pure else None}
@@ -343,8 +355,7 @@ def _worker(mode: str) -> dict:
 def _run_modes(quick: bool) -> list[dict]:
     rows = []
     for mode, spec in MODES.items():
-        if quick and mode not in ("default", "synchronous_dispatch()",
-                                  "synchronous_dispatch() + one CPU"):
+        if quick and mode != "synchronous_dispatch()":  # a smoke run: one subprocess
             continue
         env = dict(os.environ)
         env.update(spec.get("env", {}))
@@ -407,15 +418,37 @@ def main(quick: bool = False, modes: bool = True) -> dict:
     return result
 
 
+def seed_notes() -> list[str]:
+    """The seed's figures as used here: the arithmetic of its loop and its text, quoted."""
+    t = {k: 1e3 * v for k, v in SEED_TABLE_I_S.items()}  # ms
+    up, obs, own = t["update pose"], t["distance to obstacles"], t["distance between own links"]
+    return [
+        "Seed figures: its Table I rows (C++ on an Intel Core i5-7200U, the mean of 100 calls "
+        "with one sphere). Its loop (the operations that \"run every loop\", Sec. V.A) from "
+        f"those rows: 1 sphere {up:.5f} + {obs:.5f} + {own:.5f} = {1e3 * seed_loop_s(1):.3f} "
+        f"ms ({1 / seed_loop_s(1):.0f} Hz); 40 spheres by the linear law the paper states, "
+        f"{up:.5f} + 40 x {obs:.5f} + {own:.5f} = {1e3 * seed_loop_s(40):.2f} ms "
+        f"({1 / seed_loop_s(40):.0f} Hz).",
+        "",
+        f"The paper's text, quoted (not a measurement, and not what its rows add up to): "
+        f"\"{SEED_TEXT['loop']}\" (its rows: {1e3 * seed_loop_s(1):.2f} ms); "
+        f"\"{SEED_TEXT['40 obstacles']}\" (~100 ms; its rows and law: "
+        f"{1e3 * seed_loop_s(40):.1f} ms).",
+    ]
+
+
 def markdown(res: dict) -> str:
     from benchmarks import timing
 
-    out = ["### Table I (seed) against jaxdmp, float32", "",
-           timing.table(res["rows"], ["scene", "operation", "seed us", "front us", "pure us",
-                                      "seed / front", "seed / pure", "front Hz", "pure Hz"]),
+    out = ["### Table I (seed) against jaxdmp, float32 (medians)", "",
+           timing.table(res["rows"], ["scene", "operation", "paper row", "seed us", "front us",
+                                      "pure us", "seed / front", "seed / pure", "front Hz",
+                                      "pure Hz", "seed source"]),
            "", "front: `jaxdmp.Monitor` methods (host state, NumPy in/out); pure: jitted "
            "function, arm closed over, device inputs, `block_until_ready`. 'update pose' pure = "
-           "FK + world capsules (what the seed's update pose computes); front = host copy only.",
+           "FK + world capsules (what the seed's update pose computes); front = host copy only. "
+           "This process runs JAX's default asynchronous dispatch (see the process settings "
+           "below for `synchronous_dispatch()`).", "", *seed_notes(), "",
            "", "### Batched", "",
            timing.table(res["batched"], ["scene", "operation", "ms per call", "us per arm",
                                          "arm-steps per s", "ns per link-obstacle pair"]),

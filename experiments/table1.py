@@ -4,17 +4,31 @@ distance to obstacles, distance between own links, the whole loop) next to the s
 A thin wrapper: the measurement lives in `benchmarks/table1.py` (`main(quick)`), shared with
 the benchmark suite; this script gives it the experiments' command line and writes
 table1.json, table1.md and a bar chart of the single-arm rows.
+
+The headline table ("table_i" in the JSON, first in table1.md) puts the paper's five
+operations beside ours on its workload (one Gen3, one sphere), then the loop with 40 spheres.
+Every seed figure is a Table I row or a sum of rows, and each row says which: the loop is
+update pose + distance to obstacles + distance to own links (2.38 ms), at 40 spheres with the
+distance to obstacles 40 times its row, the linear law the paper states (12.5 ms). The paper's
+text (4.7 ms, ~200 Hz; ~10 Hz at 40 obstacles) is quoted, not used as a measurement. Medians
+over many calls (the machine is shared); minima are in the JSON.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
 import numpy as np
 
-from experiments._common import figure, parse_args
+import jaxdmp
+from experiments._common import figure, parse_args, report
+from jaxdmp.cli import SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
+
+HEADLINE = (("1 arm, 1 sphere", (*SEED_TABLE_I_S, "whole loop")),
+            ("1 arm, 40 spheres", ("distance to obstacles", "whole loop")))
+COLUMNS = ("scene", "operation", "paper row", "seed us", "front us", "pure us", "seed / front",
+           "seed / pure", "seed source")
 
 
 def main(argv=None) -> dict:
@@ -22,26 +36,60 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     try:
         from benchmarks import table1
+        from benchmarks.timing import commit
     except ImportError as err:
         raise SystemExit(f"experiments.table1: benchmarks/table1.py is not importable ({err}); "
                          "run from the repository root") from err
     res = table1.main(quick=args.quick)
-    res["wall_s"] = time.perf_counter() - started
-    with open(os.path.join(args.out, "table1.json"), "w", encoding="utf-8") as f:
-        json.dump(res, f, indent=2, default=str)
-    with open(os.path.join(args.out, "table1.md"), "w", encoding="utf-8") as f:
-        f.write(table1.markdown(res) + "\n")
+    headline = table_i(res["rows"])
+    seed = {"table_i_s": SEED_TABLE_I_S,
+            "loop_1_sphere_ms": 1e3 * seed_loop_s(1), "loop_40_spheres_ms": 1e3 * seed_loop_s(40),
+            "loop": "update pose + n x distance to obstacles + distance to own links (Table I "
+                    "rows; the distance to obstacles linear in n, as the paper states)",
+            "text_quoted_not_measured": SEED_TEXT}
+    figures = []
     for scene in ("1 arm, 1 sphere", "1 arm, 40 spheres"):
         rows = [r for r in res.get("rows", []) if r.get("scene") == scene]
         if rows:
             name = "table1_" + scene.replace("1 arm, ", "").replace(" ", "_") + ".png"
-            _bars(rows, scene, os.path.join(args.out, name))
-    return res
+            figures.append(os.path.join(args.out, name))
+            _bars(rows, scene, figures[-1])
+    with open(os.path.join(args.out, "table1.md"), "w", encoding="utf-8") as f:
+        f.write(markdown(headline, res, table1) + "\n")
+    data = {"commit": commit(), "version": jaxdmp.__version__, "quick": args.quick,
+            "timing": "medians over many calls, interleaved (shared, noisy CPUs); minima under "
+                      "benchmark.extra; compile times apart",
+            "table_i": headline, "seed": seed, "benchmark": res}
+    return report("table1", args.out, data, figures, started)
+
+
+def table_i(rows: list[dict]) -> list[dict]:
+    """The headline rows: the paper's five operations and the loop at 1 sphere, the distance
+    to obstacles and the loop at 40 (each with the seed figure it uses)."""
+    out = []
+    for scene, ops in HEADLINE:
+        by_op = {r["operation"]: r for r in rows if r.get("scene") == scene}
+        out += [{k: by_op[op].get(k) for k in COLUMNS} for op in ops if op in by_op]
+    return out
+
+
+def markdown(headline: list[dict], res: dict, table1) -> str:
+    from benchmarks import timing
+
+    return "\n".join([
+        "## Table I: the seed's operations beside jaxdmp (one Gen3, float32, medians)", "",
+        timing.table([{k: "-" if v is None else v for k, v in r.items()} for r in headline],
+                     list(COLUMNS)), "",
+        "seed: the paper's Table I (its C++ on an i5-7200U); front: `jaxdmp.Monitor` (NumPy in "
+        "and out); pure: the jitted function, device inputs, `block_until_ready`; ratios > 1: "
+        "jaxdmp is faster. The front's 'distance to obstacles' and 'distance between own "
+        "links' each run its one distances kernel (both at once).", "",
+        *table1.seed_notes(), "", table1.markdown(res)])
 
 
 def _bars(rows, scene, path):
-    cols = (("seed us", "seed (C++, i5-7200U)", "0.6"), ("front us", "jaxdmp.Monitor", "C0"),
-            ("pure us", "jitted kernel", "C2"))
+    cols = (("seed us", "seed: Table I rows (C++, i5-7200U)", "0.6"),
+            ("front us", "jaxdmp.Monitor", "C0"), ("pure us", "jitted kernel", "C2"))
     fig = figure((8.0, 4.5))
     ax = fig.add_subplot()
     xs = np.arange(len(rows))

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from jaxdmp.shipped import load_tuned_gains, shipped_dmp, shipped_gains
 
-__all__ = ["EXPERIMENTS", "build_parser", "main"]
+__all__ = ["EXPERIMENTS", "SEED_TABLE_I_S", "build_parser", "main", "seed_loop_s"]
 
 EXPERIMENTS = {
     "fig4_gamma": "Fig. 4: the same scene with gamma = 0, 35 (seed) and 1000 (published)",
@@ -37,13 +37,51 @@ EXPERIMENTS = {
     "tuning_convergence": "new: Gen3 tuning, raw vs clipped gradients, held-out curves",
     "shipped_gains": "new: the shipped gains, chosen on validation scenes of five Gen3 families",
     "table1": "Table I: collision monitoring timings (benchmarks/table1.py)",
+    "monitor_scaling": "new: one arm's monitoring step vs obstacle count, beside the seed's law",
     "depth_camera": "new: a rendered depth image as voxel spheres; contacts with the true shapes",
     "table_shelf": "new: a reach across a table into a shelf, as boxes vs as covering spheres",
     "table_shelf_mujoco": "new: the table-and-shelf reaches closed-loop through MuJoCo",
 }
 Q0 = (0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0)  # Gen3 start pose, rad: the hand forward
 DT = 0.01  # control step, s
-SEED_LOOP_HZ = 200.0  # the seed's whole monitoring loop, 4.7 ms (Table I)
+# The seed's Table I (its C++ library on an Intel Core i5-7200U, the mean of 100 calls with one
+# sphere), seconds, under our names; SEED_TABLE_I_ROWS gives the paper's row names.
+SEED_TABLE_I_S = {
+    "init arm and monitor": 0.00103831,
+    "add a sphere": 0.00000276,
+    "update pose": 0.00012871,
+    "distance to obstacles": 0.00026022,
+    "distance between own links": 0.00199209,
+}
+SEED_TABLE_I_ROWS = {
+    "init arm and monitor": "Init arm and monitor",
+    "add a sphere": "Init and add object",
+    "update pose": "Update the arm position",
+    "distance to obstacles": "Distance to obstacle",
+    "distance between own links": "Distance to self links",
+}
+# The paper's text about its loop rate (Sec. V.A), quoted: it is not what its rows add up to
+# (2.38 ms for one sphere, 12.5 ms for 40 by its linear law; see `seed_loop_s`).
+SEED_TEXT = {
+    "loop": "The final core loop time for the collision monitoring library is a little over "
+            "4.7 milliseconds, which would give a update rate of ~200Hz",
+    "40 obstacles": "This means that with 40 obstacles the software will be restricted to "
+                    "~10Hz",
+}
+
+
+def seed_loop_s(n_obstacles: int = 1) -> float:
+    """The seed's monitoring loop for `n_obstacles` spheres from its Table I rows, seconds.
+
+    The loop (the paper's Sec. V.A: the operations that "run every loop") is update pose +
+    distance to obstacles + distance to own links; the distance to obstacles was timed with one
+    sphere and, by the paper's text, grows linearly in the obstacle count. So
+    0.12871 + n x 0.26022 + 1.99209 ms: 2.381 ms for 1 sphere, 12.53 ms for 40.
+    """
+    t = SEED_TABLE_I_S
+    return (t["update pose"] + n_obstacles * t["distance to obstacles"]
+            + t["distance between own links"])
+
 
 # The demo world, metres: five spheres around the path and a bar under it (the Figs. 6-7
 # field), a sphere rising through the workspace at 0.4 m/s, and a goal that slides for 1 s.
@@ -119,7 +157,8 @@ def _time_to_goal(x, goal, dt, tol=0.01):
 
 
 def _monitor_rate(arm, caps, q_path, calls: int) -> float:
-    """Calls per second of the stateful single-arm Monitor: update_pose + distances."""
+    """Calls per second of the stateful single-arm Monitor: update_pose + distances (links to
+    obstacles and between own links in one call: the seed's loop), 1 / the median call."""
     import numpy as np
 
     import jaxdmp
@@ -129,11 +168,13 @@ def _monitor_rate(arm, caps, q_path, calls: int) -> float:
         mon.add_capsule(a, b, float(r))
     mon.update_pose(q_path[0])
     mon.distance_to_objects()  # compile
-    start = time.perf_counter()
-    for k in range(calls):
+    times = np.empty(calls)
+    for k in range(calls):  # a real-time loop: one call after another (median: shared CPUs)
+        t0 = time.perf_counter()
         mon.update_pose(q_path[k % len(q_path)])
         mon.distance_to_objects()
-    return calls / (time.perf_counter() - start)
+        times[k] = time.perf_counter() - t0
+    return float(1.0 / np.median(times))
 
 
 def _demo(args) -> int:
@@ -193,6 +234,7 @@ def _demo(args) -> int:
     wall = float(np.median(walls))
     q = np.asarray(tr.q[:, 0, 0])  # (T, 7) the demo scene
     mon_hz = _monitor_rate(arm, caps, q, 50 if args.quick else 200)
+    n_obs = len(np.asarray(caps.radius))  # what the monitor holds (the seed's loop's workload)
     bar.update()
 
     bar.set_postfix_str("measuring the demo scene")
@@ -229,7 +271,15 @@ def _demo(args) -> int:
         "without_avoidance": {"min_clearance_m": float(clear_off.min()),
                               "collisions": int(np.sum(clear_off < 0))},
         "monitor_rate_hz": mon_hz,
-        "seed_loop_hz": SEED_LOOP_HZ,
+        # The seed's loop on the same workload (one arm, the demo's obstacles), from its
+        # Table I rows (see `seed_loop_s`); the paper's text says 4.7 ms (~200 Hz) for one.
+        "seed_loop_obstacles": n_obs,
+        "seed_loop_ms": 1e3 * seed_loop_s(n_obs),
+        "seed_loop_hz": 1.0 / seed_loop_s(n_obs),
+        "seed_loop_source": f"Table I rows: update pose 0.129 + {n_obs} x distance to obstacle "
+                            "0.260 + distance to self links 1.992 ms (the distance to obstacles "
+                            "linear in their number, as the paper states)",
+        "monitor_vs_seed_loop": mon_hz * seed_loop_s(n_obs),
         "device": str(jax.devices()[0]),
     }
     bar.update()
@@ -333,7 +383,9 @@ def _summary_table(s: dict) -> str:
          _fmt(s["loop_rate_steps_per_s"], " control steps/s", 0)),
         ("loop rate per scene in that batch", _fmt(s["loop_rate_hz_per_scene"], " Hz", 0)),
         ("single-arm monitor (update pose + distances)", _fmt(s["monitor_rate_hz"], " Hz", 0)),
-        ("seed's monitoring loop (Table I)", _fmt(s["seed_loop_hz"], " Hz", 0)),
+        (f"seed's monitoring loop, {s['seed_loop_obstacles']} obstacles (Table I rows)",
+         f"{_fmt(s['seed_loop_hz'], ' Hz', 0)} ({_fmt(s['seed_loop_ms'], ' ms', 2)})"),
+        ("single-arm monitor / seed's loop", _fmt(s["monitor_vs_seed_loop"], "x", 1)),
         ("rollout compile time", _fmt(s["compile_s"], " s", 1)),
         ("device", s["device"]),
     ]

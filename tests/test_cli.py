@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from jaxdmp.cli import main
+from jaxdmp.cli import main, seed_loop_s
 
 SUBCOMMANDS = ("demo", "bench", "tune", "experiment", "interactive")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -122,4 +122,24 @@ def test_demo_quick_writes_a_sane_summary(tmp_path):
     assert s["loop_rate_steps_per_s"] > 0 and s["monitor_rate_hz"] > 0
     assert s["without_avoidance"]["collisions"] > 0  # the scene needs the avoidance
     assert "| min clearance" in (out / "summary.md").read_text()
+    # The seed's loop on the demo's 7 obstacles (5 spheres, the bar, the rising sphere), by
+    # hand from the paper's Table I rows: update pose 0.12871 + 7 x distance to obstacle
+    # 0.26022 + distance to self links 1.99209 = 3.94234 ms, 1000 / 3.94234 = 253.66 Hz.
+    assert s["seed_loop_obstacles"] == 7
+    assert s["seed_loop_ms"] == pytest.approx(3.94234, abs=1e-9)
+    assert s["seed_loop_hz"] == pytest.approx(253.6565, abs=1e-3)
+    assert s["monitor_vs_seed_loop"] == pytest.approx(s["monitor_rate_hz"] * 3.94234e-3,
+                                                      rel=1e-9)
+    assert "| 254 Hz (3.94 ms) |" in res.stdout
+    assert f"| {s['monitor_vs_seed_loop']:.1f}x |" in res.stdout
     assert str(out.resolve()) in res.stdout  # names the folder it wrote
+
+
+def test_seed_loop_from_table_i_rows():
+    # By hand from the seed's Table I (seconds): update the arm position 0.00012871, distance
+    # to obstacle 0.00026022 (one sphere, linear in the count), distance to self links
+    # 0.00199209. One sphere: 0.12871 + 0.26022 + 1.99209 = 2.38102 ms; 40: 0.12871 +
+    # 10.4088 + 1.99209 = 12.5296 ms (80 Hz, not the text's ~10 Hz).
+    assert seed_loop_s(1) == pytest.approx(2.38102e-3, abs=1e-12)
+    assert seed_loop_s(40) == pytest.approx(12.5296e-3, abs=1e-12)
+    assert seed_loop_s() == seed_loop_s(1)
