@@ -42,6 +42,9 @@ def main(argv=None) -> dict:
                          "run from the repository root") from err
     res = table1.main(quick=args.quick)
     headline = table_i(res["rows"])
+    realtime = realtime_row(res.get("process_settings", []))
+    if realtime:
+        headline.append(realtime)
     seed = {"table_i_s": SEED_TABLE_I_S,
             "loop_1_sphere_ms": 1e3 * seed_loop_s(1), "loop_40_spheres_ms": 1e3 * seed_loop_s(40),
             "loop": "update pose + n x distance to obstacles + distance to own links (Table I "
@@ -73,6 +76,23 @@ def table_i(rows: list[dict]) -> list[dict]:
     return out
 
 
+def realtime_row(settings: list[dict]) -> dict | None:
+    """The 40-sphere loop as a real-time process runs it: `synchronous_dispatch()`, one call
+    repeated (the benchmark's process-settings worker), against the same seed figure."""
+    from benchmarks.table1 import seed_figure
+
+    m = next((m for m in settings if m.get("process setting") == "synchronous_dispatch()"
+              and "pure whole loop, repeated" in m), None)
+    if m is None:
+        return None
+    seed, paper_row, source = seed_figure("whole loop", 40)
+    front, pure = m["front whole loop, repeated"], m["pure whole loop, repeated"]
+    return {"scene": "1 arm, 40 spheres", "paper row": paper_row, "seed source": source,
+            "operation": "whole loop, synchronous_dispatch(), repeated calls",
+            "seed us": 1e6 * seed, "front us": front, "pure us": pure,
+            "seed / front": 1e6 * seed / front, "seed / pure": 1e6 * seed / pure}
+
+
 def markdown(headline: list[dict], res: dict, table1) -> str:
     from benchmarks import timing
 
@@ -83,7 +103,10 @@ def markdown(headline: list[dict], res: dict, table1) -> str:
         "seed: the paper's Table I (its C++ on an i5-7200U); front: `jaxdmp.Monitor` (NumPy in "
         "and out); pure: the jitted function, device inputs, `block_until_ready`; ratios > 1: "
         "jaxdmp is faster. The front's 'distance to obstacles' and 'distance between own "
-        "links' each run its one distances kernel (both at once).", "",
+        "links' each run its one distances kernel (both at once). All rows but the last run in "
+        "this process with JAX's default asynchronous dispatch (a thread hand-off per call); "
+        "the last is the loop in a fresh process with `jaxdmp.synchronous_dispatch()`, one "
+        "call repeated, as a real-time loop runs it.", "",
         *table1.seed_notes(), "", table1.markdown(res)])
 
 
