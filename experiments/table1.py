@@ -113,7 +113,7 @@ def markdown(headline: list[dict], res: dict, table1) -> str:
 def _bars(rows, scene, path):
     cols = (("seed us", "seed: Table I rows (C++, i5-7200U)", "0.6"),
             ("front us", "jaxdmp.Monitor", "C0"), ("pure us", "jitted kernel", "C2"))
-    fig = figure((8.0, 4.5))
+    fig = figure((9.5, 4.5))
     ax = fig.add_subplot()
     xs = np.arange(len(rows))
     for k, (key, label, color) in enumerate(cols):
@@ -125,7 +125,7 @@ def _bars(rows, scene, path):
     ax.set_ylabel("time per call [µs]")
     ax.set_title(f"Table I: collision monitoring, {scene} (float32, this machine's CPU)")
     ax.grid(True, axis="y", which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.savefig(path, dpi=150)
 
 
