@@ -11,8 +11,9 @@ interleaved call by call:
 One warm-up call each; the first call (compilation) is reported apart. Each dispatch setting
 runs in a fresh subprocess (JAX reads it once, at backend start): `synchronous_dispatch()`
 (inline, what a real-time loop should use) and JAX's default asynchronous dispatch (a thread
-hand-off per call). The machine is shared and noisy: medians over many calls (at least 300
-and 0.5 s per count; --quick: 30 and 0.05 s), quartiles and minima in the JSON.
+hand-off per call). The machine is shared and noisy: every count and caller is timed in one
+interleaved round robin (the load drifts; so it hits all alike), medians over at least 400
+calls each and 4 s in all (--quick: 30 and 0.3 s), quartiles and minima in the JSON.
 
 The seed's law: its Table I rows (C++, i5-7200U, one sphere) with the distance to obstacles
 linear in the count, as the paper states: t(n) = 0.12871 + n x 0.26022 + 1.99209 ms
@@ -57,9 +58,10 @@ def measure(counts, quick: bool, synchronous: bool) -> dict:
     from benchmarks import timing
     from benchmarks.table1 import Q0, spheres
 
-    reps, min_time = (30, 0.05) if quick else (300, 0.5)
+    reps, min_time = (30, 0.3) if quick else (400, 4.0)
     qs = Q0 + np.random.default_rng(1).normal(0, 0.1, (64, 7)).astype(np.float32)
-    rows = []
+    q = jnp.asarray(Q0[None])
+    calls, first = {}, {}
     for n in counts:
         c, r = spheres(n, seed=n)
         mon = jaxdmp.Monitor(arm, capacity=n)
@@ -67,12 +69,11 @@ def measure(counts, quick: bool, synchronous: bool) -> dict:
         mon.update_pose(Q0)
         t0 = time.perf_counter()
         np.asarray(mon.distances().obstacle_distance)
-        first = time.perf_counter() - t0
+        first[n] = time.perf_counter() - t0
         # The front's own compiled kernel on device inputs: "jitted" and "Monitor" differ only
         # in the host work around the call.
         kernel = mon._distances_fn
         obs, base = mon._device_state()
-        q = jnp.asarray(Q0[None])
         k = [0]
 
         def front(mon=mon, k=k):
@@ -82,12 +83,17 @@ def measure(counts, quick: bool, synchronous: bool) -> dict:
             np.asarray(res.obstacle_distance)
             np.asarray(res.self_distance)
 
-        times = timing.interleaved(
-            {"jitted": lambda kernel=kernel, obs=obs, base=base, q=q: jax.block_until_ready(
-                kernel(q, obs, base)), "Monitor": front}, reps, min_time, 30.0)
-        row = {"obstacles": n, "first call s": first}
-        for name, t in times.items():
-            us = 1e6 * t
+        calls[(n, "jitted")] = lambda kernel=kernel, obs=obs, base=base: jax.block_until_ready(
+            kernel(q, obs, base))
+        calls[(n, "Monitor")] = front
+    # Every count and caller in one interleaved round, call by call: the load of the other
+    # processes on these shared CPUs drifts over seconds, and hits all counts alike this way.
+    times = timing.interleaved(calls, reps, min_time, 120.0)
+    rows = []
+    for n in counts:
+        row = {"obstacles": n, "first call s": first[n]}
+        for name in CALLERS:
+            us = 1e6 * times[(n, name)]
             row[name] = {"median us": float(np.median(us)), "q25 us": float(np.percentile(us, 25)),
                          "q75 us": float(np.percentile(us, 75)), "min us": float(us.min()),
                          "calls": int(us.size)}
