@@ -11,9 +11,10 @@ interleaved call by call:
 One warm-up call each; the first call (compilation) is reported apart. Each dispatch setting
 runs in a fresh subprocess (JAX reads it once, at backend start): `synchronous_dispatch()`
 (inline, what a real-time loop should use) and JAX's default asynchronous dispatch (a thread
-hand-off per call). The machine is shared and noisy: every count and caller is timed in one
-interleaved round robin (the load drifts; so it hits all alike), medians over at least 400
-calls each and 4 s in all (--quick: 30 and 0.3 s), quartiles and minima in the JSON.
+hand-off per call). The machine is shared and noisy: each count and caller is timed in blocks
+of consecutive calls (as a loop repeats one call), the blocks round robin over 10 rounds so
+that the drifting load hits all counts alike; medians over 1000 calls each (--quick: 3 x 20),
+quartiles and minima in the JSON.
 
 The seed's law: its Table I rows (C++, i5-7200U, one sphere) with the distance to obstacles
 linear in the count, as the paper states: t(n) = 0.12871 + n x 0.26022 + 1.99209 ms
@@ -58,7 +59,7 @@ def measure(counts, quick: bool, synchronous: bool) -> dict:
     from benchmarks import timing
     from benchmarks.table1 import Q0, spheres
 
-    reps, min_time = (30, 0.3) if quick else (400, 4.0)
+    rounds, block = (3, 20) if quick else (10, 100)
     qs = Q0 + np.random.default_rng(1).normal(0, 0.1, (64, 7)).astype(np.float32)
     q = jnp.asarray(Q0[None])
     calls, first = {}, {}
@@ -86,9 +87,15 @@ def measure(counts, quick: bool, synchronous: bool) -> dict:
         calls[(n, "jitted")] = lambda kernel=kernel, obs=obs, base=base: jax.block_until_ready(
             kernel(q, obs, base))
         calls[(n, "Monitor")] = front
-    # Every count and caller in one interleaved round, call by call: the load of the other
-    # processes on these shared CPUs drifts over seconds, and hits all counts alike this way.
-    times = timing.interleaved(calls, reps, min_time, 120.0)
+    # A real-time loop repeats one call (warm caches and predictors), so each (count, caller)
+    # is timed as a block of consecutive calls; the blocks go round robin over several rounds,
+    # so that the load of the other processes on these shared CPUs, which drifts over
+    # seconds, hits all counts alike. timed_calls' warm-up call opens each block untimed.
+    times = {key: [] for key in calls}
+    for _ in range(rounds):
+        for key, call in calls.items():
+            times[key].append(timing.timed_calls(call, block, 0.0))
+    times = {key: np.concatenate(t) for key, t in times.items()}
     rows = []
     for n in counts:
         row = {"obstacles": n, "first call s": first[n]}
