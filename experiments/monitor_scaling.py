@@ -192,7 +192,7 @@ def plot(counts, series: dict, path: str) -> str:
     n = np.asarray(counts, np.float64)
     fine = np.geomspace(1, max(counts), 200)
     seed_fine = 1e6 * np.array([seed_loop_s(v) for v in fine])
-    fig = figure((11.0, 4.8))
+    fig = figure((11.0, 5.8))
     ax, axr = fig.subplots(1, 2)
     ax.plot(fine, seed_fine, color="0.35", lw=2.0, ls="--",
             label="seed: Table I rows, linear law\n0.129 + n x 0.260 + 1.992 ms")
@@ -205,7 +205,7 @@ def plot(counts, series: dict, path: str) -> str:
     for i, (name, s) in enumerate(series.items()):
         caller = name.split(",")[0]
         marker, ls = styles[caller]
-        sync = "synchronous" in name
+        sync = "synchronous_dispatch()" in name  # async: hollow markers
         color = f"C{i}"
         med = np.asarray(s["median us"])
         # Offsets of a few percent in x keep the four curves' markers apart where they meet.
