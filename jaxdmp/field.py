@@ -210,7 +210,13 @@ def _bound_turn(sums, weighted, u, gamma, turn):
     total = dot(sums, u)  # sum_i sin_i w_i
     sums = [sums[i] - total * u[i] for i in range(len(sums))]
     has = total > tiny
-    mean = jnp.where(has, weighted / jnp.where(has, total, 1.0), 0.0)
+    # The mean of angles in [0, pi], clipped back into it: `total` carries the rounding of
+    # perp_i . u (~1e-7 in float32, not 0), which for an obstacle almost exactly behind
+    # (sin_i ~1e-5) moved the mean past pi by up to ~0.3 rad; the negative bound then scaled
+    # the term by a large negative factor (a reversed turn of up to that angle a step: the
+    # float32 point, 2195 of 4096 random states with pi - phi in [1e-6, 1e-3], |p| up to 375
+    # instead of < 1e-6; tests/test_dead_ahead.py).
+    mean = jnp.clip(jnp.where(has, weighted / jnp.where(has, total, 1.0), 0.0), 0.0, jnp.pi)
     bound = jnp.where(gamma >= 0, jnp.pi - mean, mean)
     ss = dot(sums, sums)
     moving = ss > tiny * tiny
