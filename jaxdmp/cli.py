@@ -32,6 +32,7 @@ EXPERIMENTS = {
     "fig6_7_paths": "Figs. 6-7: path through an obstacle field (views) and velocities",
     "fig8_10_dual": "Figs. 8-10: two Gen3 arms sharing a workspace, clearance between them",
     "ee_vs_whole_arm": "new: end-effector-only vs whole-arm avoidance on random scenes",
+    "dead_ahead": "new: a sphere dead ahead (no local minima?): stalls, contacts, field flips",
     "moving_goal": "new: a jumping/moving goal and a moving obstacle, hoffmann vs simplified",
     "tuning": "new: tuned vs hand-set gains (the tuning engineer's script)",
     "tuning_convergence": "new: Gen3 tuning, raw vs clipped gradients, held-out curves",
