@@ -19,7 +19,7 @@ __all__ = ["ARM_DT", "Q0", "dump_json", "ee_positions", "figure", "to_json", "pa
            "K_SEED", "SEED_GAINS", "seed_arm", "seed_dmp", "sphere_obstacles", "time_to_goal",
            "yaw_pose"]
 
-ARM_DT = 0.01  # control step of the arm experiments, s (the seed's loop ran at ~100-200 Hz)
+ARM_DT = 0.01  # control step of the arm experiments, s (the seed's monitoring loop: 2.38 ms, Table I)
 Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0])  # a Gen3 pose with the hand forward, rad
 GOAL_TOL = 0.01  # m: "at the goal" for the time to goal
 
