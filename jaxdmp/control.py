@@ -832,8 +832,9 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
         if config.self_rows and pairs:
             d_self, rows_self = _self_rows(kin, pairs, dof, config.self_rows)
             # The self dampers stop at self_safe: their distances shifted by
-            # d_safe - self_safe (the one damper law, `jaxdmp.safety`).
-            d_self = d_self + (ga.d_safe - jnp.asarray(config.self_safe, dtype))
+            # d_safe - self_safe (the one damper law, `jaxdmp.safety`); ga is per arm
+            # (..., A), d_self per pair (..., A, k): per-scene gains broadcast over the pairs.
+            d_self = d_self + (ga.d_safe[..., None] - jnp.asarray(config.self_safe, dtype))
             rows = jnp.concatenate([rows, rows_self], axis=-2)
             d_rows = jnp.concatenate([d_rows, d_self], axis=-1)
             valid_rows = jnp.concatenate([valid_rows, jnp.ones(d_self.shape, bool)], axis=-1)

@@ -309,6 +309,35 @@ def test_link_between_two_obstacles(arm):
     assert worst(2) >= D_SAFE - 1e-4
 
 
+def test_per_scene_gains_with_self_dampers(arm):
+    """Gains given per scene, (B,), with the self-collision dampers on: one step of two folded
+    Gen3s (the bracelet 1.7 cm from the shoulder, moving at 0.5 m/s towards a goal inside the
+    arm) with d_safe 2 and 6 cm: each scene's step equals that of the batch run with its
+    d_safe for both scenes, and the two differ (without obstacles d_safe acts only through
+    the self dampers' influence distance, d_influence - d_safe + self_safe). (The self
+    rows' distances, (B, A, k), were shifted by a (B, 1) d_safe: a shape error for B != A,
+    and scenes mixed where B == A.)"""
+    from jaxdmp.control import ArmState, arm_step
+
+    q = np.array(GEN3_NOMINAL)
+    q[1], q[3] = 1.0, 2.4
+    q0 = np.broadcast_to(q, (2, 1, 7))
+    x0 = np.asarray(arm.kinematics(q0).ee_pose[..., :3, 3])
+    goal = np.broadcast_to(SELF_GOALS[0], (2, 1, 3))
+    v0 = 0.5 * (goal - x0) / np.linalg.norm(goal - x0, axis=-1, keepdims=True)
+    obs = jaxdmp.obstacles(jaxdmp.sphere(np.zeros((2, 1, 3)), np.zeros((2, 1))),
+                           np.zeros((2, 1), bool))
+    state = ArmState(q0, v0, np.ones((2, 1)))
+    step = jax.jit(lambda g: arm_step(arm, jaxdmp.dmp_params(), g, state, goal, x0, obs, None,
+                                      DT, ControlConfig(avoidance="safe"))[0].q)
+    d_safe = np.array([0.02, 0.06])
+    batched = np.asarray(step(gains(d_safe=d_safe)))
+    for i in range(2):
+        alone = np.asarray(step(gains(d_safe=np.full(2, d_safe[i]))))
+        np.testing.assert_allclose(batched[i], alone[i], atol=1e-12)
+    assert np.abs(batched[0] - batched[1]).max() > 1e-5
+
+
 def test_rollout_gradient_through_the_qp_central_differences(arm):
     """d loss / d (gamma, xi, d_safe) of a short Gen3 rollout whose dampers are active
     (a sphere 5 cm from half_arm_2_link), float64, against central differences."""
