@@ -40,6 +40,9 @@ EXPERIMENTS = {
     "depth_camera": "new: a rendered depth image as voxel spheres; contacts with the true shapes",
     "table_shelf": "new: a reach across a table into a shelf, as boxes vs as covering spheres",
     "table_shelf_mujoco": "new: the table-and-shelf reaches closed-loop through MuJoCo",
+    "four_arms": "new (V.C): a 4-arm Gen3 cell, hands' paths crossing; seed vs safety layer",
+    "self_collision": "new (V.D): a reach into the arm's own links; seed vs self dampers",
+    "moving_obstacles": "new: spheres crossing the Gen3's path and links; seed vs safety layer",
 }
 Q0 = (0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0)  # Gen3 start pose, rad: the hand forward
 DT = 0.01  # control step, s
