@@ -35,9 +35,9 @@ from experiments._common import (
     Q0,
     ee_positions,
     figure,
+    no_speed_limits,
     parse_args,
     report,
-    seed_arm,
     seed_dmp,
     sphere_obstacles,
     time_to_goal,
@@ -102,7 +102,7 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     steps = 150 if args.quick else 300
     arm = jaxdmp.kinova_gen3_arm()
-    sarm = seed_arm(arm)
+    sarm = no_speed_limits(arm)
     ee_only = ControlConfig(avoidance="ee")
     x0, goal, centres, radii = scene(arm)
     gammas = np.array(GAMMA_GRID if not args.quick else (0.0, 35.0, 1000.0))

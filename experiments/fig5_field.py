@@ -30,9 +30,9 @@ from experiments._common import (
     SEED_GAINS,
     ee_positions,
     figure,
+    no_speed_limits,
     parse_args,
     report,
-    seed_arm,
     seed_dmp,
     sphere_obstacles,
     time_to_goal,
@@ -157,7 +157,8 @@ def _seed_run(arm, sc, x0, centres, radii, gamma, beta, steps) -> dict:
     magnitude, each obstacle's share (T, O, 3) recomputed from the recorded states, the
     distances (T, O) and the passing instants (O,)."""
     tr = jaxdmp.rollout(seed_dmp(K_SEED, (1,)), jaxdmp.gains(gamma=gamma, beta=beta), sc,
-                        steps, ARM_DT, arm=seed_arm(arm), config=ControlConfig(avoidance="ee"))
+                        steps, ARM_DT, arm=no_speed_limits(arm),
+                        config=ControlConfig(avoidance="ee"))
     q = np.asarray(tr.q[:, 0])
     field = np.asarray(tr.field[:, 0])  # (T, 3) the term applied at step t
     # The state each step started from: p(t) was evaluated there.

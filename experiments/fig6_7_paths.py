@@ -26,9 +26,9 @@ from experiments._common import (
     SEED_GAINS,
     ee_positions,
     figure,
+    no_speed_limits,
     parse_args,
     report,
-    seed_arm,
     seed_dmp,
     time_to_goal,
 )
@@ -76,7 +76,7 @@ def main(argv=None) -> dict:
     runs = {}
     for name, dmp, gains, a, cfg in (
             ("seed", seed_dmp(K_SEED, (1,)), jaxdmp.gains(gamma=GAMMA, beta=BETA),
-             seed_arm(arm), ControlConfig(avoidance="ee")),
+             no_speed_limits(arm), ControlConfig(avoidance="ee")),
             ("library", shipped_dmp(), shipped_gains(), arm, ControlConfig(avoidance="safe"))):
         tr = jaxdmp.rollout(dmp, gains, sc, steps, ARM_DT, arm=a, config=cfg)
         q = np.asarray(tr.q[:, 0])

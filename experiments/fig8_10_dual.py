@@ -38,9 +38,9 @@ from experiments._common import (
     SEED_GAINS,
     ee_positions,
     figure,
+    no_speed_limits,
     parse_args,
     report,
-    seed_arm,
     seed_dmp,
     time_to_goal,
     yaw_pose,
@@ -113,7 +113,7 @@ def main(argv=None) -> dict:
                          frozen)
     g = jaxdmp.gains(gamma=np.array([c[1] for c in SEED_CASES]),
                      beta=np.array([c[2] for c in SEED_CASES]))
-    tr = jaxdmp.rollout(seed_dmp(K_SEED, (n, 1)), g, sc, steps, ARM_DT, arm=seed_arm(arm),
+    tr = jaxdmp.rollout(seed_dmp(K_SEED, (n, 1)), g, sc, steps, ARM_DT, arm=no_speed_limits(arm),
                         config=ControlConfig(avoidance="ee", other_arms=False))
     q_seed = np.asarray(tr.q)[:, :, 0]  # (T, n, 7)
     ee_seed = ee_positions(arm, q_seed)  # (T, n, 3)
