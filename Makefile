@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/demo
 
-.PHONY: demo test bench lint setup clean browser
+.PHONY: demo test bench experiments experiments-quick lint setup clean browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -34,11 +34,20 @@ browser:
 
 test: $(VENV)/.stamp-all browser
 	$(BIN)/ruff check jaxdmp tests benchmarks experiments
-	$(BIN)/python -m pytest -n 2 tests
+	$(BIN)/python -m pytest -n 2 -m "not experiments" tests
 	JAXDMP_TEST_CODEGEN=default $(BIN)/python -m pytest -n 2 -m default_codegen tests
+	$(BIN)/python -m pytest -n 2 -m experiments tests
 
 bench: $(VENV)/.stamp-all
 	$(BIN)/python -m benchmarks
+
+# Every experiment of `jaxdmp experiment` into out/experiments/NAME (full: tens of minutes;
+# quick: the smoke sizes). Before committing results: python -m experiments.check NAME.
+experiments: $(VENV)/.stamp-all
+	JAXDMP_CACHE_DIR=$(CURDIR)/.jax_cache $(BIN)/python -m jaxdmp experiment all
+
+experiments-quick: $(VENV)/.stamp-all
+	JAXDMP_CACHE_DIR=$(CURDIR)/.jax_cache $(BIN)/python -m jaxdmp experiment all --quick
 
 clean:
 	rm -rf $(VENV) out .jax_cache

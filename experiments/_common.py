@@ -13,8 +13,8 @@ import numpy as np
 
 import jaxdmp
 
-__all__ = ["ARM_DT", "Q0", "dump_json", "ee_positions", "figure", "to_json", "parse_args", "report",
-           "sphere_obstacles", "time_to_goal", "yaw_pose"]
+__all__ = ["ARM_DT", "Q0", "dump_json", "ee_positions", "figure", "provenance", "result_json",
+           "to_json", "parse_args", "report", "sphere_obstacles", "time_to_goal", "yaw_pose"]
 
 ARM_DT = 0.01  # control step of the arm experiments, s (the seed's loop ran at ~100-200 Hz)
 Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0])  # a Gen3 pose with the hand forward, rad
@@ -115,12 +115,35 @@ def dump_json(path: str, data: dict) -> str:
     return path
 
 
-def report(name: str, out: str, data: dict, figures, started: float) -> dict:
-    """Writes NAME.json next to the figures and prints where everything went."""
-    data = {"experiment": name, **data, "figures": [os.path.basename(f) for f in figures],
+def provenance() -> dict:
+    """What a result came from: {"commit": the git commit ("<sha> + changes" when the jaxdmp,
+    benchmarks or experiments code differs from it; "unknown" outside a git checkout),
+    "version": jaxdmp.__version__}."""
+    from benchmarks.timing import commit
+
+    return {"commit": commit() or "unknown", "version": jaxdmp.__version__}
+
+
+def result_json(name: str) -> str:
+    """The file name of experiment NAME's JSON: NAME.json, or the module's `RESULT_JSON` where
+    it writes another (tuning_convergence writes convergence.json)."""
+    import importlib
+
+    return getattr(importlib.import_module(f"experiments.{name}"), "RESULT_JSON", f"{name}.json")
+
+
+def report(name: str, out: str, data: dict, figures, started: float, stem: str | None = None,
+           echo: bool = True) -> dict:
+    """Writes STEM.json (default NAME.json) next to the figures and prints where everything
+    went (and the numbers, unless `echo` is False). The JSON starts with the experiment's name
+    and its `provenance()` (commit, library version): `data` need not carry them (a "commit"
+    or "version" of its own would replace them)."""
+    data = {"experiment": name, **provenance(), **data,
+            "figures": [os.path.basename(f) for f in figures],
             "wall_s": time.perf_counter() - started}
-    path = dump_json(os.path.join(out, f"{name}.json"), data)
-    print(to_json({k: v for k, v in data.items() if k not in ("figures", "scene")}))
+    path = dump_json(os.path.join(out, f"{stem or name}.json"), data)
+    if echo:
+        print(to_json({k: v for k, v in data.items() if k not in ("figures", "scene")}))
     for f in (*figures, path):
         print(f"wrote {f}", file=sys.stderr)
     return data

@@ -41,6 +41,19 @@ VOXEL = 0.03
 SHADOW = 0.09  # m of the space behind each return filled as occupied (the "shadow" run)
 
 
+# Headlines (experiments/check.py): the camera's voxel spheres, and contact and goal rates of
+# 24 seeded reaches with the camera and with its shadow filled (the README's 1 of 24, 23 of
+# 24, 17 of 24). Seeded noise, deterministic rollouts: counts exact (a rate's tolerance is
+# below one scene, 1/24).
+HEADLINES = {
+    "camera.spheres": 0,  # spheres
+    "runs.camera.contact rate": 0.01,  # fraction of 24 reaches
+    "runs.camera.goal rate (2 cm, held 0.1 s)": 0.01,  # fraction of 24 reaches
+    "runs.camera + shadow.contact rate": 0.01,  # fraction of 24 reaches
+    "runs.camera + shadow.goal rate (2 cm, held 0.1 s)": 0.01,  # fraction of 24 reaches
+}
+
+
 def _boxes():
     return [(np.asarray(b["center"], float), np.asarray(b["half"], float)) for b in (TABLE,
                                                                                       TALL)]
@@ -195,10 +208,7 @@ def main(argv=None) -> dict:
                       "hand": np.asarray(tr.x)[:, :, 0]}
     start_clear = float(true_clearance(arm, start[None, :1, 0])[0, 0])
     figures = [plot(args.out, depth, spheres, g, runs)]
-    from benchmarks.timing import commit
-
     data = {
-        "commit": commit(), "version": jaxdmp.__version__,
         "setting": {"camera": CAMERA, "voxel m": VOXEL, "table": TABLE, "tall box": TALL,
                     "ball": BALL, "scenes": n, "steps": steps, "dt": ARM_DT,
                     "controller": "ControlConfig() (the safety layer), jaxdmp.gains()",

@@ -34,6 +34,18 @@ MIDDLE_LINKS = (3, 4, 5)  # half_arm_2, forearm, spherical_wrist_1
 REPULSIONS = (1.0, 3.0, 6.0)  # m/s: the default, and two hand-set values
 
 
+# Headlines (experiments/check.py): collisions in 48 seeded scenes, end effector only and
+# whole arm at each repulsion, and goals at the strongest. Counts of a deterministic run:
+# exact (a scene flipping is a change to look at).
+HEADLINES = {
+    "summary.end-effector only.collisions": 0,  # scenes
+    "summary.whole arm (1 m/s).collisions": 0,  # scenes
+    "summary.whole arm (3 m/s).collisions": 0,  # scenes
+    "summary.whole arm (6 m/s).collisions": 0,  # scenes
+    "summary.whole arm (6 m/s).goal_reached_within_1cm": 0,  # scenes
+}
+
+
 def _measure(arm, q, obs, goal) -> dict:
     """(B,) minimum link clearance over the motion and final goal error, m."""
     return dict(min_link_clearance_m=link_clearance(arm, q, obs).min(axis=(0, 2)),

@@ -33,6 +33,18 @@ GAMMAS = (0.0, jaxdmp.GAMMA_SEED, jaxdmp.GAMMA_PYDMP)
 SWEEP = (0.0, 10.0, 35.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 3000.0, 5000.0, 10000.0)
 
 
+# Headlines (experiments/check.py): the closest approach of the end effector at gamma = 0,
+# 35 (the seed's) and 1000 (published), and of the whole arm at 1000. A seeded, deterministic
+# float32 rollout: 0.1 mm allows for rounding (XLA builds, CPUs) and is far below the cm the
+# figure is about.
+HEADLINES = {
+    "gamma.0.ee_point_min_clearance_m": 1e-4,  # m
+    "gamma.35.ee_point_min_clearance_m": 1e-4,  # m
+    "gamma.1000.ee_point_min_clearance_m": 1e-4,  # m
+    "gamma.1000.arm_min_clearance_m": 1e-4,  # m
+}
+
+
 def scene(arm):
     """Start q0, goal (3,), sphere centres (3, 3) and radii (3,), metres."""
     x0 = ee_positions(arm, Q0)

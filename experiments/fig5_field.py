@@ -28,6 +28,15 @@ from experiments._common import (
 from jaxdmp import plots
 from jaxdmp.control import ControlConfig
 
+# Headlines (experiments/check.py): the field's peak, the arm's closest approach, the time to
+# the goal. Deterministic float32 rollout: rounding only (0.1 mm, 0.01 m/s^2 of a ~20 m/s^2
+# peak, the same 10 ms step).
+HEADLINES = {
+    "peak_field_m_s2": 0.01,  # m/s^2
+    "arm_min_clearance_m": 1e-4,  # m
+    "time_to_goal_s": 0.005,  # s (half a control step: the same step)
+}
+
 
 def scene(arm):
     """Start EE, goal (3,), sphere centres (4, 3) and radii (4,), metres."""

@@ -19,6 +19,15 @@ from experiments._common import ARM_DT, Q0, ee_positions, parse_args, report, ti
 from jaxdmp import plots
 from jaxdmp.control import ControlConfig
 
+# Headlines (experiments/check.py): closest approach, path length, steps at the joint speed
+# limit, time to the goal. Deterministic float32 rollout: rounding only.
+HEADLINES = {
+    "arm_min_clearance_m": 1e-4,  # m
+    "path_length_m": 1e-4,  # m
+    "steps_at_joint_speed_limit": 0,  # steps (a count: exact)
+    "time_to_goal_s": 0.005,  # s (half a control step: the same step)
+}
+
 
 def scene(arm):
     """Start EE, goal (3,), and the obstacle field as a Capsule (6,) (spheres: a == b)."""

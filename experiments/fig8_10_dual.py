@@ -45,6 +45,17 @@ GOAL_A = np.array([0.35, 0.45, 0.5])
 GOAL_B = np.array([0.5, -0.1, 0.55])  # phase 2: B's hand rises across A's path
 
 
+# Headlines (experiments/check.py): the arm-arm clearance with the shipped gains in both
+# phases (the README's 6.8 mm and -3.5 cm), with the published gains, and how far arm B's
+# joints move in phase 1. Deterministic float32 rollouts: rounding only.
+HEADLINES = {
+    "results.phase 1, shipped.min_arm_arm_distance_m": 1e-4,  # m
+    "results.phase 2, shipped.min_arm_arm_distance_m": 1e-4,  # m
+    "results.phase 1, published.min_arm_arm_distance_m": 1e-4,  # m
+    "results.phase 1, shipped.arm_B_max_joint_motion_rad": 1e-3,  # rad
+}
+
+
 def arm_arm_distance(arm, q, bases) -> np.ndarray:
     """(T, B, 2, dof) joints -> (T, B) smallest distance between the two arms' links, m."""
     empty = jaxdmp.obstacles(jaxdmp.sphere(np.zeros((1, 3), np.float32),

@@ -28,6 +28,17 @@ OBSTACLE_START, OBSTACLE_VEL, OBSTACLE_R = np.array([0.56, 0.36, 0.045]), np.arr
     [0.0, -0.5, 0.0]), 0.05
 
 
+# Headlines (experiments/check.py): the acceleration at the start (Hoffmann none, simplified
+# K (g - x0)) and at the goal jump, and the clearance to the moving sphere. Deterministic:
+# rounding only.
+HEADLINES = {
+    "forms.hoffmann.acceleration_at_start_m_s2": 0.01,  # m/s^2
+    "forms.simplified.acceleration_at_start_m_s2": 0.01,  # m/s^2
+    "forms.hoffmann.acceleration_jump_at_goal_jump_m_s2": 0.01,  # m/s^2
+    "forms.hoffmann.min_clearance_to_moving_sphere_m": 1e-4,  # m
+}
+
+
 def goal_trajectory(t) -> np.ndarray:
     """(T, 3) goal at the times t (T,), m."""
     g0 = np.array([0.8, 0.0, 0.0])

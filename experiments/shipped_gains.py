@@ -41,8 +41,7 @@ import numpy as np
 
 import jaxdmp
 from benchmarks.avoidance import DT, scene_metrics, unavoidable
-from benchmarks.timing import commit
-from experiments._common import dump_json, figure
+from experiments._common import dump_json, figure, report
 from experiments.tuning import (
     HAND_GRID,
     VALIDATION_SEED_OFFSET,
@@ -59,6 +58,17 @@ RULE = ("candidates whose contact scenes are not significantly more than the few
         "candidate's (paired, pooled over families, one-sided exact sign test on the "
         "discordant scenes, 5 %) first, by worst-family goal rate, mean goal rate, mean median "
         "time to goal; then the others, fewest contacts first")
+
+
+# Headlines (experiments/check.py): the chosen set and its scores in the families the README
+# cites (crossing contacts, the 4-arm and dual-arm goal rates). Seeded scenes, deterministic
+# rollouts: the name and counts exact (a rate's tolerance is below one scene, 1/60).
+HEADLINES = {
+    "chosen": 0,  # a name: exact
+    "scores.tuned moving_goal.crossing.contacts": 0,  # scenes
+    "scores.tuned moving_goal.dual-arm.goal_rate": 0.01,  # fraction of reachable scenes
+    "scores.tuned moving_goal.4-arm.goal_rate": 0.01,  # fraction of reachable scenes
+}
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -209,8 +219,7 @@ def main(argv=None) -> dict:
     g, K, why = cands[best]
     chosen = jaxdmp.gains(**g)
     record = gains_record(chosen, stiffer(jaxdmp.dmp_params(dim=3), K))
-    rev = commit() or "unknown"
-    data = {"commit": rev, "setting": {
+    data = {"setting": {
         "steps": steps, "dt": DT, "controller": "ControlConfig() (avoidance='safe')",
         "scenes": {f: int(np.asarray(sc.goal).shape[0]) for f, sc in sets.items()},
         "seed": VALIDATION_SEED_OFFSET, "split": "train",
@@ -223,7 +232,8 @@ def main(argv=None) -> dict:
         "contact_scenes": {n: np.flatnonzero(c).tolist() for n, c in contacts.items()},
         "order": order, "chosen": best}
     fig = _plot(scores, order, os.path.join(args.out, "shipped_gains.png"))
-    path = dump_json(os.path.join(args.out, "shipped_gains.json"), data)
+    data = report("shipped_gains", args.out, data, [fig], started, echo=False)
+    rev = data["commit"]
     print(f"{'candidate':24s} " + " ".join(f"{f:>16s}" for f in FAMILIES))
     for n in order:
         print(f"{n:24s} " + " ".join(
@@ -243,9 +253,6 @@ def main(argv=None) -> dict:
                           "d_safe": "m", "d_influence": "m", "K": "1/s^2"}}
         dump_json(SHIP, ship)
         print(f"wrote {SHIP}", file=sys.stderr)
-    for f in (fig, path):
-        print(f"wrote {f}", file=sys.stderr)
-    data["wall_s"] = time.perf_counter() - started
     return data
 
 

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from experiments._common import figure, parse_args
+from experiments._common import figure, parse_args, provenance
 
 
 def main(argv=None) -> dict:
@@ -25,7 +25,7 @@ def main(argv=None) -> dict:
     except ImportError as err:
         raise SystemExit(f"experiments.table1: benchmarks/table1.py is not importable ({err}); "
                          "run from the repository root") from err
-    res = table1.main(quick=args.quick)
+    res = {"experiment": "table1", **provenance(), **table1.main(quick=args.quick)}
     res["wall_s"] = time.perf_counter() - started
     with open(os.path.join(args.out, "table1.json"), "w", encoding="utf-8") as f:
         json.dump(res, f, indent=2, default=str)

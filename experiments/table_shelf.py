@@ -47,6 +47,19 @@ SOLIDS = (((0.47, 0.14, 0.17), (0.04, 0.04, 0.07), (1.0, 1.0)),  # a vase: an el
           ((0.47, -0.14, 0.15), (0.05, 0.035, 0.05), (0.5, 0.5)))  # a carton: a rounded box
 
 
+# Headlines (experiments/check.py): spheres a cover needs for 2 cm and 1 cm (the README's 1137
+# and 6474), contacts with the boxes alone (12 of 32), contacts and goals with the boxes and
+# superquadrics (none, 26 of 32). Deterministic: counts exact (a rate's tolerance is below
+# one reach, 1/32).
+HEADLINES = {
+    "sphere models.spheres, error <= 2 cm.count": 0,  # spheres
+    "sphere models.spheres, error <= 1 cm.count": 0,  # spheres
+    "runs.boxes alone (7).contact rate": 0.01,  # fraction of 32 reaches
+    "runs.boxes + superquadrics (7 + 2).contact rate": 0.01,  # fraction of 32 reaches
+    "runs.boxes + superquadrics (7 + 2).goal rate (2 cm)": 0.01,  # fraction of 32 reaches
+}
+
+
 def cell() -> list[tuple[np.ndarray, np.ndarray]]:
     """The seven boxes (centre, half extents) of the table and the shelf."""
     cx, hx = SHELF_X + SHELF_DEPTH / 2, SHELF_DEPTH / 2
@@ -271,10 +284,7 @@ def main(argv=None) -> dict:
               f"{runs[name]['min clearance m'] * 100:.2f} cm, "
               f"{runs[name]['us per arm-step']:.1f} us per arm-step", flush=True)
     figures = [plot(args.out, cells, goals, runs)]
-    from benchmarks.timing import commit
-
     data = {
-        "commit": commit(), "version": jaxdmp.__version__,
         "setting": {"boxes (centre, half extents) m": [(c, h) for c, h in cells],
                     "superquadrics (centre, semi-axes m, exponents)": SOLIDS,
                     "scenes": n, "steps": steps, "dt": ARM_DT,

@@ -37,6 +37,18 @@ RATE_HZ = 1.0 / ARM_DT
 ACCEL_MAX = 10.0  # rad/s^2: the bound on the command's change the README advises for servos
 
 
+# Headlines (experiments/check.py): MuJoCo's contact and goal rates of the 8 reaches, blind,
+# with the default controller (1 of 8 touches, 7 of 8 goals) and with accel_max (none, all).
+# MuJoCo's stepping is deterministic: a rate's tolerance is below one reach (1/8).
+HEADLINES = {
+    "runs.blind.contact rate (MuJoCo)": 0.01,  # fraction of 8 reaches
+    "runs.boxes + superquadrics (7 + 2).contact rate (MuJoCo)": 0.01,  # fraction
+    "runs.boxes + superquadrics (7 + 2).goal rate (2 cm, MuJoCo's q)": 0.01,  # fraction
+    "runs.boxes + superquadrics, accel_max 10.contact rate (MuJoCo)": 0.01,  # fraction
+    "runs.boxes + superquadrics, accel_max 10.goal rate (2 cm, MuJoCo's q)": 0.01,  # fraction
+}
+
+
 def main(argv=None) -> dict:
     args = parse_args("table_shelf_mujoco", __doc__, argv)
     if not MJCF.is_file():
@@ -90,10 +102,7 @@ def main(argv=None) -> dict:
             "worst MuJoCo - library m": min(p["worst MuJoCo - library m"] for p in per),
             "reaches": per}
     figures = [plot(args.out, runs)]
-    from benchmarks.timing import commit
-
-    data = {"commit": commit(), "version": jaxdmp.__version__,
-            "setting": {"reaches": n, "of": "table_shelf's 32 (the first)", "steps": steps,
+    data = {"setting": {"reaches": n, "of": "table_shelf's 32 (the first)", "steps": steps,
                         "rate Hz": RATE_HZ, "servos": "Menagerie's position servos, velocity "
                         "feed-forward (closed_loop servo=True), measured q and qd fed back",
                         "controller": "Controller(ControlConfig(), jaxdmp.gains()); "

@@ -45,7 +45,6 @@ import argparse
 import dataclasses
 import functools
 import os
-import sys
 import time
 
 import jax
@@ -54,13 +53,16 @@ import optax
 
 import jaxdmp
 from benchmarks.avoidance import unavoidable
-from benchmarks.timing import commit
-from experiments._common import dump_json, figure, to_json
+from experiments._common import figure, report, to_json
 from jaxdmp import metrics as M
 from jaxdmp import plots
 from jaxdmp import scenarios as S
 from jaxdmp import tuning as T
 from jaxdmp.control import ControlConfig
+
+# The JSON of the default run (`--compare` writes tuned_vs_hand[_TAG].json; its committed
+# results are in experiments/results/tuning_arm/, from flags the check does not replay).
+RESULT_JSON = "tuned_gains.json"
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -285,11 +287,9 @@ def main(argv=None) -> dict:
     }
     if "K" in res.params:
         data["gains"]["tuned"]["K"] = np.asarray(res.dmp.K).tolist()
-    path = dump_json(os.path.join(args.out, "tuned_gains.json"), data)
     print(to_json(data["held_out"]))
-    for f in (curve, before, path):
-        print(f"wrote {f}", file=sys.stderr)
-    return data
+    return report("tuning", args.out, data, [curve, before],
+                  started, stem=RESULT_JSON.removesuffix(".json"), echo=False)
 
 
 # ------------------------------------------------------------------ --arm --compare
@@ -570,7 +570,6 @@ def compare(args) -> dict:
 
     fig = _plot_compare(results, cfg["test"], os.path.join(args.out, f"{stem}.png"))
     data = {
-        "commit": commit(),  # "+ changes" where jaxdmp / benchmarks / experiments differ
         "setting": {"arm": "Kinova Gen3", "controller": "ControlConfig() (avoidance='safe', "
                     "the whole-arm safety layer, library defaults)",
                     "self_rows": config.self_rows, "obstacle_rows": config.obstacle_rows,
@@ -609,10 +608,7 @@ def compare(args) -> dict:
         "families": results,
         "timing_s": {**timing, "total": time.perf_counter() - started},
     }
-    path = dump_json(os.path.join(args.out, f"{stem}.json"), data)
-    for f in (fig, path):
-        print(f"wrote {f}", file=sys.stderr)
-    return data
+    return report("tuning", args.out, data, [fig], started, stem=stem, echo=False)
 
 
 def _print_family(fam: str, r: dict, grid: dict, dmps: dict) -> None:

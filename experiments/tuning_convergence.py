@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 import warnings
 
@@ -27,13 +26,24 @@ import numpy as np
 import optax
 
 import jaxdmp
-from experiments._common import dump_json
+from experiments._common import report
 from jaxdmp import scenarios as S
 from jaxdmp import tuning as T
 from jaxdmp.control import ControlConfig
 
+RESULT_JSON = "convergence.json"  # (not NAME.json: the committed results' name)
 HAND = dict(gamma=500.0, beta=4.0, repulsion=3.0, margin=0.15)
 PARAMS = ("gamma", "beta", "repulsion", "margin")
+
+
+# Headlines (experiments/check.py): the clipped run's held-out collision rate at iterations
+# 5 and 20 (the README's 0.42 and 0.30) and the raw run's from 25 (0.375). Seeded batches,
+# deterministic: a rate's tolerance is below one scene of 64.
+HEADLINES = {
+    "runs.clipped (default).held_out_collision_rate.4": 0.01,  # fraction of 64 scenes
+    "runs.clipped (default).held_out_collision_rate.19": 0.01,  # fraction of 64 scenes
+    "runs.unclipped (before).held_out_collision_rate.24": 0.01,  # fraction of 64 scenes
+}
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -99,20 +109,15 @@ def main(argv=None) -> dict:
               f" (collision rate {r['held_out_start']['collision_rate']:.3f} -> "
               f"{np.nanmin(h['held_out_collision_rate']):.3f}); {r['seconds']:.0f} s",
               flush=True)
-    from benchmarks.timing import commit
-
-    data = {"commit": commit(), "version": jaxdmp.__version__,
-            "setting": {"arm": "Gen3", "avoidance": args.avoidance, "family": "static",
+    data = {"setting": {"arm": "Gen3", "avoidance": args.avoidance, "family": "static",
                         "batch": batch, "steps": steps, "dt": 0.01, "iterations": iterations,
                         "held_out": held_n, "eval_every": every, "params": list(PARAMS),
                         "start": HAND, "optimizer": "adam(3e-2)"},
             "runs": runs, "seconds": time.perf_counter() - started}
-    path = dump_json(os.path.join(args.out, "convergence.json"), data)
     figure = os.path.join(args.out, "convergence.png")
     plot(runs, iterations, every, figure)
-    for f in (path, figure):
-        print(f"wrote {f}", file=sys.stderr)
-    return data
+    return report("tuning_convergence", args.out, data, [figure], started,
+                  stem=RESULT_JSON.removesuffix(".json"), echo=False)
 
 
 def plot(runs, iterations, every, save):

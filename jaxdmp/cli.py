@@ -4,6 +4,7 @@
     jaxdmp bench [--quick] [--out DIR]               the benchmarks (source checkout)
     jaxdmp tune [--steps N] [--out DIR] [--arm]      gradient tuning of the gains
     jaxdmp experiment NAME [--out DIR] [--quick]     one script of experiments/
+    jaxdmp experiment all [--out DIR] [--quick]      every one, each into DIR/NAME
     jaxdmp interactive [--html FILE] [--steps N]     type goals, the arm goes there
 
 JAX, matplotlib and meshcat are imported inside the commands, so `--help` is instant. Bad
@@ -18,13 +19,14 @@ import inspect
 import json
 import math
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 from jaxdmp.shipped import load_tuned_gains, shipped_dmp, shipped_gains
 
-__all__ = ["EXPERIMENTS", "build_parser", "main"]
+__all__ = ["EXPERIMENTS", "build_parser", "main", "run_experiment", "run_experiments"]
 
 EXPERIMENTS = {
     "fig4_gamma": "Fig. 4: the same scene with gamma = 0, 35 (seed) and 1000 (published)",
@@ -452,18 +454,69 @@ def _tune_builtin(args) -> int:
     return 0
 
 
-def _experiment(args) -> int:
+def run_experiment(name: str, out: str | None = None, quick: bool = False) -> int:
+    """Runs experiments/NAME.py's `main(["--out", out, ("--quick")])` in this process (out
+    default out/experiments/NAME); 0 when it returned (a script's main returns its data), 1
+    when the script is not importable. Exceptions of the script propagate."""
     try:
-        mod = _import_from_checkout(f"experiments.{args.name}")
+        mod = _import_from_checkout(f"experiments.{name}")
     except ModuleNotFoundError as err:
-        print(f"jaxdmp experiment {args.name}: not importable ({err}). The experiments live in "
+        if not (err.name or "").startswith("experiments"):
+            raise  # the script imports something missing: its own failure, not ours
+        print(f"jaxdmp experiment {name}: not importable ({err}). The experiments live in "
               "the source checkout (experiments/): run from the repository root.",
               file=sys.stderr)
         return 1
-    argv = ["--out", args.out or os.path.join("out", "experiments", args.name)]
-    argv += ["--quick"] if args.quick else []
+    argv = ["--out", out or os.path.join("out", "experiments", name)]
+    argv += ["--quick"] if quick else []
     rc = _call_main(mod.main, argv)
     return rc if isinstance(rc, int) else 0
+
+
+def _experiment_process(name: str, out: str, quick: bool) -> int:
+    """`jaxdmp experiment NAME` in a child process (its own memory and JAX state: one that
+    crashes or is killed does not stop the others); its return code."""
+    cmd = [sys.executable, "-m", "jaxdmp", "experiment", name, "--out", out]
+    return subprocess.run(cmd + (["--quick"] if quick else [])).returncode
+
+
+def run_experiments(names, out_root: str, quick: bool = False, run=None
+                    ) -> list[tuple[str, int, float]]:
+    """Runs each experiment NAME into out_root/NAME, one after another, past failures:
+    [(name, return code, wall s)]. `run(name, out, quick) -> int` runs one (default: a
+    child process `jaxdmp experiment NAME`)."""
+    run = run or _experiment_process
+    rows = []
+    for k, name in enumerate(names):
+        print(f"== experiment {k + 1}/{len(names)}: {name}", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        rc = run(name, os.path.join(out_root, name), quick)
+        rows.append((name, int(rc), time.perf_counter() - t0))
+        print(f"== {name}: {'ok' if rc == 0 else f'FAILED (return code {rc})'}, "
+              f"{rows[-1][2]:.0f} s", file=sys.stderr, flush=True)
+    return rows
+
+
+def experiments_table(rows) -> str:
+    """The summary of `run_experiments`: name, return code, wall s (a Markdown table)."""
+    width = max([len("experiment"), *(len(n) for n, _, _ in rows)])
+    lines = [f"| {'experiment':<{width}} | return code | wall s |",
+             f"|{'-' * (width + 2)}|-------------|--------|"]
+    lines += [f"| {n:<{width}} | {rc:>11} | {w:>6.0f} |" for n, rc, w in rows]
+    failed = [n for n, rc, _ in rows if rc != 0]
+    total = sum(w for _, _, w in rows)
+    lines.append(f"\n{len(rows) - len(failed)} of {len(rows)} ran, {total:.0f} s"
+                 + (f"; failed: {', '.join(failed)}" if failed else ""))
+    return "\n".join(lines)
+
+
+def _experiment(args) -> int:
+    if args.name != "all":
+        return run_experiment(args.name, args.out, args.quick)
+    root = args.out or os.path.join("out", "experiments")
+    rows = run_experiments(list(EXPERIMENTS), root, args.quick)
+    print(experiments_table(rows))
+    return 0 if all(rc == 0 for _, rc, _ in rows) else 1
 
 
 # ------------------------------------------------------------------------- interactive
@@ -627,13 +680,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_tune)
 
     names = "\n".join(f"  {k:<16} {v}" for k, v in EXPERIMENTS.items())
-    p = sub.add_parser("experiment", help="run one experiment of experiments/",
+    p = sub.add_parser("experiment", help="run one experiment of experiments/, or all",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Runs experiments/NAME.py (source checkout), writing PNG "
-                       f"figures and NAME.json.\n\nexperiments:\n{names}")
-    p.add_argument("name", metavar="NAME", choices=list(EXPERIMENTS),
-                   help="one of: " + ", ".join(EXPERIMENTS))
-    p.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
+                       "figures and NAME.json. `all` runs every one below, each into "
+                       "DIR/NAME (default out/experiments/NAME) in its own process, past "
+                       "failures, prints a summary and exits 1 if any failed."
+                       f"\n\nexperiments:\n{names}")
+    p.add_argument("name", metavar="NAME", choices=[*EXPERIMENTS, "all"],
+                   help="one of: " + ", ".join(EXPERIMENTS) + "; or all")
+    p.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME; "
+                   "for all, the folder holding one per experiment, default out/experiments)")
     p.add_argument("--quick", action="store_true", help="smaller batches, shorter horizons")
     p.set_defaults(func=_experiment)
 

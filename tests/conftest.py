@@ -9,6 +9,10 @@ emitters, set here before JAX starts, and the tests marked `default_codegen` (va
 gradients at the degenerate corners, the speed guards) run a second time on the default
 emitters, where users' programs run: `JAXDMP_TEST_CODEGEN=default pytest -m default_codegen`
 (`make test` runs both).
+
+Experiments. The tests marked `experiments` (tests/test_experiments.py: every experiment's
+`--quick` run, minutes) are left out of the main pass (`-m "not experiments"`) and run as
+`make test`'s own pass, `pytest -n 2 -m experiments tests`.
 """
 
 import os
