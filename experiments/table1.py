@@ -21,7 +21,6 @@ import time
 
 import numpy as np
 
-import jaxdmp
 from experiments._common import figure, parse_args, report
 from jaxdmp.cli import SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
 
@@ -36,7 +35,6 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     try:
         from benchmarks import table1
-        from benchmarks.timing import commit
     except ImportError as err:
         raise SystemExit(f"experiments.table1: benchmarks/table1.py is not importable ({err}); "
                          "run from the repository root") from err
@@ -59,7 +57,7 @@ def main(argv=None) -> dict:
             _bars(rows, scene, figures[-1])
     with open(os.path.join(args.out, "table1.md"), "w", encoding="utf-8") as f:
         f.write(markdown(headline, res, table1) + "\n")
-    data = {"commit": commit(), "version": jaxdmp.__version__, "quick": args.quick,
+    data = {"quick": args.quick,
             "timing": "medians over many calls, interleaved (shared, noisy CPUs); minima under "
                       "benchmark.extra; compile times apart",
             "table_i": headline, "seed": seed, "benchmark": res}
