@@ -79,11 +79,11 @@ def _experiment_scenes(jaxdmp, arm):
 def scene_sets(jaxdmp, arm, quick: bool, seed: int = 2026):
     """(name, Scenario) of every scene set (module docstring)."""
     n1, n2, n4 = (24, 8, 4) if quick else (448, 64, 32)
-    one, _ = jaxdmp.arm_scenarios(arm, n1, seed=seed, split="test", family="mixed",
+    one, _ = jaxdmp.scenarios.arm_scenarios(arm, n1, seed=seed, split="test", family="mixed",
                                   dtype=np.float32)
-    two, _ = jaxdmp.arm_scenarios(arm, n2, seed=seed, split="test", family="static",
+    two, _ = jaxdmp.scenarios.arm_scenarios(arm, n2, seed=seed, split="test", family="static",
                                   n_arms=2, dtype=np.float32)
-    four, _ = jaxdmp.arm_scenarios(arm, n4, seed=seed, split="test", family="static",
+    four, _ = jaxdmp.scenarios.arm_scenarios(arm, n4, seed=seed, split="test", family="static",
                                    n_arms=4, moving="both", dtype=np.float32)
     return [("one arm (static, crossing, moving goal)", one), ("dual-arm cells", two),
             ("4-arm cells (all moving)", four), *_experiment_scenes(jaxdmp, arm)]
@@ -122,7 +122,7 @@ def unavoidable(jaxdmp, arm, sc, steps) -> np.ndarray:
     for t in DT * np.arange(steps + 1):
         moved = jaxdmp.Capsule(np.asarray(caps.a) + t * ov, np.asarray(caps.b) + t * ov,
                                np.asarray(caps.radius))
-        d = np.asarray(jaxdmp.pairwise_separation(links, moved).distance)  # (B, Lf, O)
+        d = np.asarray(jaxdmp.geometry.pairwise_separation(links, moved).distance)  # (B, Lf, O)
         hit |= np.any((d < 0) & mask[:, None, :], axis=(1, 2))
     return hit
 
@@ -286,7 +286,7 @@ def mujoco_contacts(jaxdmp, arm, quick: bool, seed: int = 2026) -> dict:
     import jax
 
     n, ticks = (4, 150) if quick else (24, 400)
-    sc, info = jaxdmp.arm_scenarios(arm, 4 * n, seed=seed, split="test", family="static",
+    sc, info = jaxdmp.scenarios.arm_scenarios(arm, 4 * n, seed=seed, split="test", family="static",
                                     dtype=np.float32)
     picks = [i for i in range(4 * n) if int(info.n_obstacles[i]) > 0][:n]
     dmp = jaxdmp.dmp_params(dtype=np.float32)

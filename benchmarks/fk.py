@@ -75,7 +75,7 @@ def _alternating(calls: dict, block: int, rounds: int) -> dict:
 def main(repeats: int = 15, malloc_tuned: bool = False) -> dict:
     import jaxdmp
 
-    chain = jaxdmp.kinova_gen3()
+    chain = jaxdmp.robots.kinova_gen3()
     results = {"env": timing.environment(), "malloc_tuned": malloc_tuned, "rows": []}
     results["env"]["cpus_available"] = (len(os.sched_getaffinity(0))
                                         if hasattr(os, "sched_getaffinity") else os.cpu_count())

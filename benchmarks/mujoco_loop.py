@@ -42,7 +42,7 @@ def _worker(quick: bool) -> list[dict]:
 
     arm = jaxdmp.kinova_gen3_arm()
     n_scenes, ticks = (1, 100) if quick else (3, 500)
-    sc, info = jaxdmp.arm_scenarios(arm, 8, seed=0, split="test", family="static")
+    sc, info = jaxdmp.scenarios.arm_scenarios(arm, 8, seed=0, split="test", family="static")
     picks = [i for i in range(8) if int(info.n_obstacles[i]) > 0][:n_scenes]
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann")
     ctl = jaxdmp.Controller(arm, dmp, jaxdmp.gains(gamma=1000.0), capacity=16)

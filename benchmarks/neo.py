@@ -397,8 +397,8 @@ def scenes(n_scenes: int = 8, seed: int = 2026):
     (present obstacles only; ends == centres for spheres), float64."""
     import jaxdmp
 
-    sc, _ = jaxdmp.arm_scenarios(_arm(), n_scenes, seed=seed, split="test", family="static",
-                                 dtype=np.float32)
+    sc, _ = jaxdmp.scenarios.arm_scenarios(_arm(), n_scenes, seed=seed, split="test",
+                                           family="static", dtype=np.float32)
     caps, mask = sc.obstacles.capsules, np.asarray(sc.obstacles.mask)
     start, goal = np.asarray(sc.start, np.float64), np.asarray(sc.goal, np.float64)
     a, b, r = (np.asarray(x, np.float64) for x in (caps.a, caps.b, caps.radius))

@@ -42,7 +42,7 @@ def _compiled(kind: str, grad: bool, steps: int, avoidance: str = "safe"):
         cfg = jaxdmp.ControlConfig(avoidance=avoidance)
     else:
         arm, (sc, _) = None, point_scene(jaxdmp, 8192, 16)
-        gains = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, dtype=jnp.float32)
+        gains = jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP, dtype=jnp.float32)
         dt, cfg = 0.001, jaxdmp.ControlConfig()
 
     def loss(gamma, beta, sc):

@@ -13,7 +13,7 @@
 3. A breakdown of one arm step (standalone jitted pieces) to show where a step's time goes.
 
 Parts 1 and 2 run once per process setting, each in a fresh subprocess (the CPU device
-count is fixed when JAX starts): JAX's default (one CPU device), and `jaxdmp.cpu_devices()`
+count is fixed when JAX starts): JAX's default (one CPU device), and `jaxdmp.sharding.cpu_devices()`
 (two devices per core) with the scenario batch split over them, as `sharded_rollout` runs
 it. `--quick` shrinks every size for a smoke run. float32.
 """
@@ -222,7 +222,8 @@ def point_rollouts(n_points, steps, n_obs, quick):
     from jaxdmp.rollout import _rollout_jit
 
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
-    g = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, beta=jaxdmp.BETA_PYDMP, dtype=jnp.float32)
+    g = jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP, beta=jaxdmp.field.BETA_PYDMP,
+                     dtype=jnp.float32)
     dt = 0.001
     rows = []
     for n in (n_points, 1):
@@ -297,7 +298,7 @@ def movement_primitives_rows(n_obs, quick):
 
 SETTINGS = {
     "one CPU device (JAX default)": None,
-    "jaxdmp.cpu_devices() (2 per core), batch split": "auto",
+    "jaxdmp.sharding.cpu_devices() (2 per core), batch split": "auto",
 }
 
 
@@ -332,7 +333,7 @@ def _worker(setting: str, quick: bool) -> None:
     import jaxdmp
 
     if SETTINGS[setting] == "auto":
-        jaxdmp.cpu_devices()
+        jaxdmp.sharding.cpu_devices()
     print(json.dumps(_setting_rows(quick), default=float))
 
 

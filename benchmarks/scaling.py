@@ -263,7 +263,8 @@ def dmp_rows(obstacle_counts, quick, jax, jnp, jaxdmp):
     from jaxdmp.rollout import _rollout_jit
 
     dmp = jaxdmp.dmp_params(dim=3, form="hoffmann", dtype=jnp.float32)
-    g = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, beta=jaxdmp.BETA_PYDMP, dtype=jnp.float32)
+    g = jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP, beta=jaxdmp.field.BETA_PYDMP,
+                     dtype=jnp.float32)
     cfg = jaxdmp.ControlConfig()
     steps = 100 if quick else 1000
     rows = []

@@ -4,9 +4,9 @@
 
 Needs the `[mujoco]` extra and MuJoCo Menagerie's Gen3 model (Kinova's meshes) at
 ../shared/reference/kinova_gen3_official/mjcf/scene.xml beside the repository (or --mjcf).
-One seeded scene of `jaxdmp.arm_scenarios`: the library's kinematic rollout replayed in MuJoCo,
-then the Controller in the loop with MuJoCo's servos; prints contacts, the smallest distances
-(MuJoCo's meshes against the library's capsules) and the loop rate.
+One seeded scene of `jaxdmp.scenarios.arm_scenarios`: the library's kinematic rollout replayed
+in MuJoCo, then the Controller in the loop with MuJoCo's servos; prints contacts, the smallest
+distances (MuJoCo's meshes against the library's capsules) and the loop rate.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def main(argv=None) -> int:
         return 1
 
     arm = jaxdmp.kinova_gen3_arm()  # capsules enclosing Kinova's meshes (vision bracelet)
-    sc, info = jaxdmp.arm_scenarios(arm, args.scene + 1, seed=0, family="static")
+    sc, info = jaxdmp.scenarios.arm_scenarios(arm, args.scene + 1, seed=0, family="static")
     i = args.scene
     obs = jax.tree.map(lambda v: v[i], sc.obstacles)
     q0, goal = np.asarray(sc.start[i, 0]), np.asarray(sc.goal[i, 0])

@@ -72,7 +72,7 @@ K_SEED = 156.25  # the seed's eq. 6 leaves K and D open: the library's default, 
 # does not). The seed-setting runs of Figs. 5-10 use these; the use-case experiments
 # (`SEED_SETTING`: four_arms, self_collision, moving_obstacles) run beta 20/pi at gamma 35 and
 # at 1000 instead, and say so.
-SEED_GAINS = {"gamma": jaxdmp.GAMMA_SEED, "beta": 1.0}
+SEED_GAINS = {"gamma": jaxdmp.field.GAMMA_SEED, "beta": 1.0}
 
 
 def seed_dmp(K=K_SEED, shape=()):

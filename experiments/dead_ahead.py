@@ -14,7 +14,7 @@ the offset is the offset's doing):
   twice: in the random orientation (on the line to float32 rounding, ~1e-8 m), and
   axis-aligned (start, goal and centre on the x axis: every lateral component exactly 0, the
   bitwise-symmetric case).
-- Gen3: start and goal from `jaxdmp.arm_scenarios` (test split; its one sphere, 2-6 cm,
+- Gen3: start and goal from `jaxdmp.scenarios.arm_scenarios` (test split; its one sphere, 2-6 cm,
   exactly on the end effector's straight path at 0.35-0.65 of the way, clear of the arm at
   the start and the goal), then moved off the path by the same offsets (scenes kept where
   every offset stays 2 cm clear of the arm at the start and 7 cm of the goal).
@@ -64,7 +64,7 @@ from jaxdmp.control import ControlConfig
 from jaxdmp.dmp import K_DEFAULT
 
 OFFSETS = (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 3e-3, 1e-2, 2e-2, 5e-2)  # lateral offsets, m
-GAMMAS = (jaxdmp.GAMMA_SEED, jaxdmp.GAMMA_PYDMP)
+GAMMAS = (jaxdmp.field.GAMMA_SEED, jaxdmp.field.GAMMA_PYDMP)
 HORIZON = 5.0  # s
 STOP_SPEED, STOP_TIME, STOP_FAR = 0.01, 0.3, 0.02  # m/s, s, m: "stopped far from the goal"
 SIGNIFICANT = 0.01  # a field counts for the direction change above this share of its max
@@ -131,7 +131,7 @@ def arm_family(arm, n: int, seed: int, steps: int) -> dict:
     radius, offset (S,), group (S,) int index into OFFSETS; plus `candidates` (scenes
     drawn), `kept`, and the straight line's largest distance from the obstacle-free path.
 
-    Start, goal, radius and place along the way from `jaxdmp.arm_scenarios`; the sphere is
+    Start, goal, radius and place along the way from `jaxdmp.scenarios.arm_scenarios`; the sphere is
     then centred on the end effector's obstacle-free path (the seed's controller), where
     that path has come the builder's fraction of the way, and moved by the offset
     perpendicular to the path there: dead ahead of the end effector (the straight line is
@@ -139,7 +139,7 @@ def arm_family(arm, n: int, seed: int, steps: int) -> dict:
     spec = dataclasses.replace(jaxdmp.scenarios.ARM_OBSTACLES, capacity=1, n_obstacles=(1, 1),
                                on_line=1.0, line_jitter=0.0, capsule=0.0)
     m = 4 * n
-    sc, _ = jaxdmp.arm_scenarios(arm, m, seed=seed, split="test", spec=spec,
+    sc, _ = jaxdmp.scenarios.arm_scenarios(arm, m, seed=seed, split="test", spec=spec,
                                  link_obstacles=0.0)
     q0, goal = np.asarray(sc.start)[:, 0], np.asarray(sc.goal)[:, 0]
     x0 = ee_positions(arm, q0)
@@ -426,7 +426,7 @@ def main(argv=None) -> dict:
     _direction_figure(pf, af, point_runs, arm_runs, n_point, s, s_arm, figs[3])
     data = {"setting": {
                 "dt_s": ARM_DT, "steps": steps, "horizon_s": steps * ARM_DT, "seed": seed,
-                "gammas": GAMMAS, "beta": jaxdmp.BETA_PYDMP, "K": K_DEFAULT,
+                "gammas": GAMMAS, "beta": jaxdmp.field.BETA_PYDMP, "K": K_DEFAULT,
                 "D": 2.0 * np.sqrt(K_DEFAULT),
                 "tau": 1.0, "offsets_m": OFFSETS, "goal_tol_m": GOAL_TOL,
                 "stall": "not within goal_tol_m of the goal at the end of the horizon",

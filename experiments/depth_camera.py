@@ -196,7 +196,7 @@ def main(argv=None) -> dict:
                       ("camera + shadow", shadow.obstacles)):
         sc = jaxdmp.scenario(start, g[:, None], obs)
         t0 = time.perf_counter()
-        tr = jaxdmp.rollout(dmp, gains, sc, steps, ARM_DT, arm)
+        tr = jaxdmp.rollout(dmp, gains, sc, steps, ARM_DT, arm=arm)
         q = np.asarray(tr.q)  # (T, n, 1, 7)
         wall = time.perf_counter() - t0
         clear = true_clearance(arm, q[:, :, 0])  # (T, n)

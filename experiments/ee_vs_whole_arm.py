@@ -71,7 +71,7 @@ def make_scenes(arm, dmp, n: int, steps: int, seed: int = 0):
     goal[:, 2] = np.clip(goal[:, 2], 0.15, 0.8)
     empty = sphere_obstacles(np.zeros((m, 1, 3)), np.zeros((m, 1)), mask=np.zeros((m, 1), bool))
     q0 = np.broadcast_to(Q0, (m, 1, 7))
-    free = jaxdmp.rollout(dmp, jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP),
+    free = jaxdmp.rollout(dmp, jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP),
                           jaxdmp.scenario(q0, goal[:, None], empty), steps, ARM_DT, arm=arm,
                           config=ControlConfig(avoidance="ee"))
     reached = np.linalg.norm(ee_positions(arm, free.q[-1, :, 0]) - goal, axis=-1) < 0.01
@@ -99,7 +99,7 @@ def main(argv=None) -> dict:
     obs = sphere_obstacles(sc["centre"][:, None], sc["radius"][:, None])
     scen = jaxdmp.scenario(np.broadcast_to(Q0, (b, 1, 7)), sc["goal"][:, None], obs)
     results = {}
-    tr = jaxdmp.rollout(dmp, jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP), scen, steps, ARM_DT,
+    tr = jaxdmp.rollout(dmp, jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP), scen, steps, ARM_DT,
                         arm=arm, config=ControlConfig(avoidance="ee"))
     results["end-effector only"] = _measure(arm, tr.q, obs, sc["goal"])
     # Every repulsion in one batch: gains broadcast per scene.
@@ -107,7 +107,7 @@ def main(argv=None) -> dict:
     reps = np.repeat(REPULSIONS, b)
     tile = lambda x: np.concatenate([x] * n_rep)  # noqa: E731
     obs_all = sphere_obstacles(tile(sc["centre"])[:, None], tile(sc["radius"])[:, None])
-    tr = jaxdmp.rollout(dmp, jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP, repulsion=reps),
+    tr = jaxdmp.rollout(dmp, jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP, repulsion=reps),
                         jaxdmp.scenario(np.broadcast_to(Q0, (n_rep * b, 1, 7)),
                                         tile(sc["goal"])[:, None], obs_all),
                         steps, ARM_DT, arm=arm, config=ControlConfig(avoidance="push"))
@@ -131,7 +131,7 @@ def main(argv=None) -> dict:
                        "sphere_centre_m": sc["centre"], "sphere_radius_m": sc["radius"],
                        "link_whose_path_holds_the_sphere": [arm.link_names[i]
                                                             for i in sc["link"]],
-                       "gamma": jaxdmp.GAMMA_PYDMP, "beta": jaxdmp.BETA_PYDMP,
+                       "gamma": jaxdmp.field.GAMMA_PYDMP, "beta": jaxdmp.field.BETA_PYDMP,
                        "dt_s": ARM_DT, "steps": steps},
             "summary": summary,
             "per_scene_min_link_clearance_m": {k: v["min_link_clearance_m"]

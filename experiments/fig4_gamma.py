@@ -4,7 +4,7 @@ The seed's setting (Sec. II-B, IV): its eq. 6, v' = K (g - x) - D v + p(x, v) (t
 DMP, no phase terms, tau = 1), the steering term p at the end effector only, a kinematic
 simulator with no joint speed limits. The paper states gamma = 0 and 35 and nothing else:
 K, D and beta are left open. Chosen here: K = 156.25 and D = 25 (critical, 2 sqrt(K); the
-library's default DMP), beta = 20 / pi (the published value, `jaxdmp.BETA_PYDMP`), control
+library's default DMP), beta = 20 / pi (the published value, `jaxdmp.field.BETA_PYDMP`), control
 step 0.01 s, the end effector as a point (the seed measures the distance from its capsule
 model; the point is its limit). Those choices are then searched: a heat map of the
 end-effector point's minimum clearance over (gamma, beta), and one over (K, beta) at
@@ -56,8 +56,8 @@ HEADLINES = {
     "seed_setting.cases.1.gen3_ee_point_min_clearance_m": 1e-4,
     "library.shipped.arm_min_clearance_m": 1e-4,
 }
-SEED_CASES = ((0.0, jaxdmp.BETA_PYDMP), (jaxdmp.GAMMA_SEED, jaxdmp.BETA_PYDMP),
-              (jaxdmp.GAMMA_SEED, 1.0))
+SEED_CASES = ((0.0, jaxdmp.field.BETA_PYDMP), (jaxdmp.field.GAMMA_SEED, jaxdmp.field.BETA_PYDMP),
+              (jaxdmp.field.GAMMA_SEED, 1.0))
 GAMMA_GRID = (0.0, 5.0, 10.0, 20.0, 35.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
 BETA_GRID = (0.5, 1.0, 2.0, 3.0, 20.0 / np.pi, 10.0)
 K_GRID = (25.0, 50.0, 100.0, 156.25, 300.0, 600.0, 1000.0)
@@ -108,7 +108,7 @@ def main(argv=None) -> dict:
     gammas = np.array(GAMMA_GRID if not args.quick else (0.0, 35.0, 1000.0))
     betas = np.array(BETA_GRID if not args.quick else (1.0, 20.0 / np.pi))
     ks = np.array(K_GRID if not args.quick else (50.0, 156.25))
-    beta0 = jaxdmp.BETA_PYDMP
+    beta0 = jaxdmp.field.BETA_PYDMP
 
     # 1. The seed's setting at gamma = 0 and 35 (beta 20/pi, K 156.25), and gamma 35 at beta 1:
     # the free point and the Gen3 with end-effector-only avoidance, no speed limits.
@@ -140,7 +140,7 @@ def main(argv=None) -> dict:
         x, _ = _run(a, seed_dmp(K_SEED, shape), gb, x0, goal, centres, radii, steps, cfg)
         heat_gb[name] = point_clearance(x, centres, radii).reshape(gammas.size, betas.size)
     Kg, Bk = (v.ravel() for v in np.meshgrid(ks, betas, indexing="ij"))
-    kb = jaxdmp.gains(gamma=jaxdmp.GAMMA_SEED, beta=Bk)
+    kb = jaxdmp.gains(gamma=jaxdmp.field.GAMMA_SEED, beta=Bk)
     heat_kb = {}
     for name, a, cfg in (("free_point", None, None), ("gen3_ee_only", sarm, ee_only)):
         shape = (Kg.size,) + (1,) * (a is not None)

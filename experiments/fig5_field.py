@@ -86,7 +86,7 @@ def main(argv=None) -> dict:
     sc = jaxdmp.scenario(Q0[None], goal[None], obs)
     # The seed's setting at the chosen beta, and at the published 20/pi beside it.
     seed = {b: _seed_run(arm, sc, x0, centres, radii, gamma, b, steps)
-            for b in (beta, jaxdmp.BETA_PYDMP)}
+            for b in (beta, jaxdmp.field.BETA_PYDMP)}
     tr, field, mag, each, dist, passes, x_before = (seed[beta][k] for k in (
         "tr", "field", "mag", "each", "dist", "passes", "x_before"))
     q = np.asarray(tr.q[:, 0])
@@ -122,12 +122,12 @@ def main(argv=None) -> dict:
                              "D": 2.0 * np.sqrt(K_SEED), "gamma": gamma, "beta": beta,
                              "avoidance": "end effector only", "joint_speed_limits": None},
             "beta_20_over_pi": {  # the published beta beside the chosen one
-                "pass_times_s": seed[jaxdmp.BETA_PYDMP]["passes"],
+                "pass_times_s": seed[jaxdmp.field.BETA_PYDMP]["passes"],
                 "per_obstacle_peak_time_s": t[np.argmax(np.linalg.norm(
-                    seed[jaxdmp.BETA_PYDMP]["each"], axis=-1), axis=0)],
-                "peak_field_m_s2": float(seed[jaxdmp.BETA_PYDMP]["mag"].max()),
+                    seed[jaxdmp.field.BETA_PYDMP]["each"], axis=-1), axis=0)],
+                "peak_field_m_s2": float(seed[jaxdmp.field.BETA_PYDMP]["mag"].max()),
                 "ee_min_clearance_m": float((np.linalg.norm(
-                    seed[jaxdmp.BETA_PYDMP]["x_before"][:, None] - centres, axis=-1)
+                    seed[jaxdmp.field.BETA_PYDMP]["x_before"][:, None] - centres, axis=-1)
                     - radii).min())},
             "pass_times_s": passes,
             "peak_field_m_s2": float(mag.max()), "peak_time_s": float(t[np.argmax(mag)]),

@@ -56,8 +56,8 @@ Q_B = np.array([0.072, 0.323, 0.049, 2.029, 0.011, 1.085, 0.0])
 GOAL_A = np.array([0.35, 0.45, 0.5])
 GOAL_B = np.array([0.5, -0.1, 0.55])  # phase 2: B's hand rises across A's path
 # The seed's setting: (label, gamma, beta).
-SEED_CASES = (("γ = 0", 0.0, jaxdmp.BETA_PYDMP),
-              ("γ = 35, β = 20/π", jaxdmp.GAMMA_SEED, jaxdmp.BETA_PYDMP),
+SEED_CASES = (("γ = 0", 0.0, jaxdmp.field.BETA_PYDMP),
+              ("γ = 35, β = 20/π", jaxdmp.field.GAMMA_SEED, jaxdmp.field.BETA_PYDMP),
               ("γ = 35, β = 1", SEED_GAINS["gamma"], SEED_GAINS["beta"]))
 # Headline numbers (`experiments.check`): JSON path -> absolute tolerance, m (deterministic
 # rollouts; float32 summation order only).

@@ -120,7 +120,7 @@ def family(arm, n: int, seed: int):
 def library_cells(arm, n: int, seed: int):
     """The benchmark's 4-arm cells (held-out split), every arm moving; obstacles dropped."""
     spec = jaxdmp.scenarios.ARM_OBSTACLES
-    sc, _ = jaxdmp.arm_scenarios(arm, n, seed=seed, split="test", family="static",
+    sc, _ = jaxdmp.scenarios.arm_scenarios(arm, n, seed=seed, split="test", family="static",
                                  spec=spec, n_arms=N_ARMS, moving="both", dtype=np.float32)
     return np.asarray(sc.base), np.asarray(sc.start), np.asarray(sc.goal)
 

@@ -57,7 +57,7 @@ def main(argv=None) -> dict:
     obs = sphere_obstacles(np.broadcast_to(OBSTACLE_START, (2, 1, 3)), np.full((2, 1), OBSTACLE_R))
     sc = jaxdmp.scenario(np.zeros((2, 3)), np.broadcast_to(goals[0], (2, 3)), obs,
                          obstacle_velocity=np.broadcast_to(OBSTACLE_VEL, (2, 1, 3)))
-    gammas = np.array([jaxdmp.GAMMA_PYDMP, 0.0])
+    gammas = np.array([jaxdmp.field.GAMMA_PYDMP, 0.0])
     goals2 = np.broadcast_to(goals[:, None], (steps, 2, 3))
     k_jump = int(round(T_JUMP / DT))
     out, series_err, series_acc, paths = {}, {}, {}, {}
@@ -121,7 +121,7 @@ def main(argv=None) -> dict:
                       "goal_jump_m": JUMP, "goal_speed_m_s": GOAL_SPEED, "slide_s": SLIDE,
                       "sphere_start_m": OBSTACLE_START, "sphere_velocity_m_s": OBSTACLE_VEL,
                       "sphere_radius_m": OBSTACLE_R, "K": 156.25, "D": 25.0,
-                      "gamma": jaxdmp.GAMMA_PYDMP},
+                      "gamma": jaxdmp.field.GAMMA_PYDMP},
             "forms": out}
     return report("moving_goal", args.out, data, figs, started)
 

@@ -104,7 +104,7 @@ def _checks(arm, q0, q_rest, goal, centre, vel, radius) -> np.ndarray:
     fixed = jaxdmp.Capsule(np.asarray(kin.a)[:, :2], np.asarray(kin.b)[:, :2],
                            np.asarray(kin.radius)[:, :2])
     swept = jaxdmp.Capsule(centre, end_c.astype(np.float32), radius)
-    sep = np.asarray(jaxdmp.pairwise_separation(fixed, swept).distance)  # (B, 2, 2)
+    sep = np.asarray(jaxdmp.geometry.pairwise_separation(fixed, swept).distance)  # (B, 2, 2)
     return start & end & (sep.min(axis=(-1, -2)) >= 0.02)
 
 

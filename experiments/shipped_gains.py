@@ -111,7 +111,7 @@ def scene_sets(arm, quick: bool) -> dict:
             for fam in ("static", "crossing", "moving_goal")}
     sets["dual-arm"] = S.arm_scenarios(arm, n2, family="static", n_arms=2, **kw)
     sets["4-arm"] = S.arm_scenarios(arm, n4, family="static", n_arms=4, moving="both", **kw)
-    held_out = {"benchmark": jaxdmp.arm_scenarios(arm, n1, seed=2026, split="test",
+    held_out = {"benchmark": jaxdmp.scenarios.arm_scenarios(arm, n1, seed=2026, split="test",
                                                   family="mixed", dtype=np.float32)}
     check_disjoint({**{k: v for k, v in sets.items() if k in ("static", "crossing",
                                                                 "moving_goal")}, **held_out})

@@ -260,10 +260,10 @@ def main(argv=None) -> dict:
     for name, obs in worlds.items():
         sc = jaxdmp.scenario(q0[:, None].astype(f32), goals[:, None].astype(f32), obs)
         t0 = time.perf_counter()
-        jax.block_until_ready(jaxdmp.rollout(dmp, gains, sc, steps, ARM_DT, arm))
+        jax.block_until_ready(jaxdmp.rollout(dmp, gains, sc, steps, ARM_DT, arm=arm))
         first = time.perf_counter() - t0  # compile + first run
         t0 = time.perf_counter()
-        tr = jax.block_until_ready(jaxdmp.rollout(dmp, gains, sc, steps, ARM_DT, arm))
+        tr = jax.block_until_ready(jaxdmp.rollout(dmp, gains, sc, steps, ARM_DT, arm=arm))
         run = time.perf_counter() - t0
         clear = true_clearance(arm, np.asarray(tr.q)[:, :, 0], cells)  # (T, n)
         reached = np.asarray(metrics.reached(tr, 0.02))

@@ -83,9 +83,9 @@ def main(argv=None) -> dict:
                  optimizer=optax.adam(args.lr), seed=0, progress=not args.quick)
     tune_s = time.perf_counter() - t0
     rows = {}
-    for name, g in (("published", jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP)), ("hand", start),
+    for name, g in (("published", jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP)), ("hand", start),
                     ("tuned", res.gains)):
-        ev = T.evaluate(g, dmp, test, STEPS, DT, arm=arm, config=config)
+        ev = T.evaluate(dmp, g, test, STEPS, DT, arm=arm, config=config)
         rows[name] = {"collision_rate": float(ev.collision_rate), "loss": float(ev.loss),
                       "min_clearance_m": float(np.min(np.asarray(ev.min_clearance)))}
     tuned = {k: float(np.asarray(getattr(res.gains, k))) for k in HAND}

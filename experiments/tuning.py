@@ -188,8 +188,8 @@ def main(argv=None) -> dict:
     n_fam = len(S.FAMILIES) if multi else 1
     dmp = jaxdmp.dmp_params(dim=3)
     config = ControlConfig(avoidance="push")
-    baselines = {"seed": jaxdmp.gains(gamma=jaxdmp.GAMMA_SEED),
-                 "published": jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP),
+    baselines = {"seed": jaxdmp.gains(gamma=jaxdmp.field.GAMMA_SEED),
+                 "published": jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP),
                  # The best hand-set arm gains found by trial (experiments/README.md).
                  "hand": jaxdmp.gains(gamma=500.0, beta=4.0, repulsion=3.0, margin=0.15)}
     t0 = time.perf_counter()
@@ -202,8 +202,8 @@ def main(argv=None) -> dict:
     rows, trajs = {}, {}
     t0 = time.perf_counter()
     for name, g in baselines.items():
-        rows[name] = T.evaluate(g, dmp, test, cfg["steps"], cfg["dt"], **ev_kw)
-    rows["tuned"] = T.evaluate(res.gains, res.dmp, test, cfg["steps"], cfg["dt"],
+        rows[name] = T.evaluate(dmp, g, test, cfg["steps"], cfg["dt"], **ev_kw)
+    rows["tuned"] = T.evaluate(res.dmp, res.gains, test, cfg["steps"], cfg["dt"],
                                family=info.family if multi else None, **ev_kw)
     eval_s = time.perf_counter() - t0
     g_tuned = T.family_gains(res.gains, info.family) if multi else res.gains
@@ -304,8 +304,8 @@ def main(argv=None) -> dict:
 # committed tuned_vs_hand results, do not change when the shipped file does.
 _SHIPPED = {"gamma": 504.98529052734375, "beta": 3.959476947784424}
 HAND_GRID = {
-    "seed": (dict(gamma=jaxdmp.GAMMA_SEED), "the seed's Fig. 4 gamma = 35, beta = 20/pi"),
-    "published": (dict(gamma=jaxdmp.GAMMA_PYDMP), "the published gamma = 1000, beta = 20/pi"),
+    "seed": (dict(gamma=jaxdmp.field.GAMMA_SEED), "the seed's Fig. 4 gamma = 35, beta = 20/pi"),
+    "published": (dict(gamma=jaxdmp.field.GAMMA_PYDMP), "the published gamma = 1000, beta = 20/pi"),
     "shipped": (dict(_SHIPPED), "gamma / beta shipped in jaxdmp/data/tuned_gains.json until "
                                 "experiments.shipped_gains (tuned for the push), safety-layer "
                                 "defaults"),
@@ -378,7 +378,7 @@ def _test_metrics(g, dmp, test, cfg, arm, config, weights) -> dict:
     """`evaluate` on the test scenes (loss, collision rate, clearance) and the goal rate
     (`metrics.reached`) and per-scene loss of the same rollout."""
     sc = test[0]
-    ev = T.evaluate(g, dmp, sc, cfg["steps"], cfg["dt"], arm=arm, config=config,
+    ev = T.evaluate(dmp, g, sc, cfg["steps"], cfg["dt"], arm=arm, config=config,
                     weights=weights)
     tr = jaxdmp.rollout(dmp, g, sc, cfg["steps"], cfg["dt"], arm=arm, config=config)
     per_scene = np.asarray(T.loss_terms(tr, sc, cfg["dt"], weights).total)
@@ -493,7 +493,7 @@ def compare(args) -> dict:
                 sets[name] = jax.tree.map(lambda u, keep=keep: u[keep], (sc, info))
         # 1. The hand-set gains ranked by their loss on the training pool: tuning starts from
         # the best (or the `starts` best).
-        train_loss = {k: T.evaluate(g, dmps[k], sets["train"], steps, dt, arm=arm,
+        train_loss = {k: T.evaluate(dmps[k], g, sets["train"], steps, dt, arm=arm,
                                     config=config, weights=weights).loss
                       for k, g in grid.items()}
         ranked = sorted(train_loss, key=train_loss.get)

@@ -252,7 +252,7 @@ def _demo(args) -> int:
                          config=jaxdmp.MonitorConfig(arm_arm=False))
     clear_obs = np.asarray(res.obstacle.separation.distance)[:, 0].min(-1)  # links-obstacles
     clear_self = np.asarray(res.self_collision.distance)[:, 0].min(-1)
-    clear_rising = np.asarray(jaxdmp.pairwise_separation(
+    clear_rising = np.asarray(jaxdmp.geometry.pairwise_separation(
         arm.kinematics(q).capsules, jaxdmp.Capsule(moving.a[:, -1:], moving.b[:, -1:],
                                                    moving.radius[:, -1:])).distance).min((1, 2))
     err = np.linalg.norm(ee - goal, axis=-1)
@@ -480,16 +480,16 @@ def _tune_builtin(args) -> int:
         train = scenarios.arm_scenarios(arm, batch, split="train")
         held = scenarios.arm_scenarios(arm, batch, split="test")
         params = ("gamma", "beta", "repulsion", "margin")
-    start = jaxdmp.gains(gamma=jaxdmp.GAMMA_PYDMP)
+    start = jaxdmp.gains(gamma=jaxdmp.field.GAMMA_PYDMP)
     config = ControlConfig(avoidance="push")
-    before = tuning.evaluate(start, dmp, held, steps, dt, arm=arm, config=config)
+    before = tuning.evaluate(dmp, start, held, steps, dt, arm=arm, config=config)
     iterations = args.steps or (10 if args.quick else 50)
     # Held-out evaluation every tenth of the run, early stopping after three without progress:
     # the gains kept are the best held-out ones (the start included).
     res = tuning.tune(dmp, train, steps, dt, iterations=iterations, arm=arm, config=config,
                       gains=start, params=params, held_out=held,
                       eval_every=max(1, iterations // 10), patience=3)
-    after = tuning.evaluate(res.gains, dmp, held, steps, dt, arm=arm, config=config)
+    after = tuning.evaluate(dmp, res.gains, held, steps, dt, arm=arm, config=config)
     tuned = {k: float(np.asarray(getattr(res.gains, k))) for k in
              ("gamma", "beta", "distance_decay", "repulsion", "margin")}
     record = {"source": f"jaxdmp tune --steps {iterations}{' --arm' if args.arm else ''} "

@@ -263,7 +263,7 @@ def controller_step(arm, dmp: DMP, gains: Gains, state: ControllerState, q, qd, 
         (ControllerState after the step, Command).
     """
     if not isinstance(state, ControllerState):
-        raise TypeError("state: expected jaxdmp.ControllerState (see controller_state)")
+        raise TypeError("state: expected jaxdmp.controller.ControllerState (see controller_state)")
     if not isinstance(gains, Gains):
         raise TypeError("gains: expected jaxdmp.Gains (see jaxdmp.gains)")
     joint = _check_space(arm, dmp, config)
@@ -626,7 +626,7 @@ class Controller:
         if self._state is None:
             raise RuntimeError("call reset(q0, goal) before setting the state")
         if not isinstance(state, ControllerState):
-            raise TypeError("state: expected jaxdmp.ControllerState")
+            raise TypeError("state: expected jaxdmp.controller.ControllerState")
         for name, new, old in zip(state._fields, state, self._state):
             if new is None or old is None:  # the pose fields: tracked or not, as at reset
                 if (new is None) != (old is None):

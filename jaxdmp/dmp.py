@@ -388,7 +388,7 @@ def forcing(dmp: DMP, s) -> jax.Array:
 
 def _prepare(dmp, state, goal, x0, coupling):
     if not isinstance(state, DMPState):
-        raise TypeError(f"state: expected a jaxdmp.DMPState, got {type(state).__name__}")
+        raise TypeError(f"state: expected a jaxdmp.dmp.DMPState, got {type(state).__name__}")
     dtype = _checks.float_dtype(_checks.as_float_array("state.x", state.x),
                                 _checks.as_float_array("state.v", state.v),
                                 _checks.as_float_array("goal", goal))

@@ -31,6 +31,7 @@ from jaxdmp._fusion import materialize
 from jaxdmp._vec import cross, dot, guarded_rsqrt, split, stack, tiny_length
 
 __all__ = [
+    "NO_CONTACT",
     "Capsule",
     "Nearest",
     "Separation",

@@ -786,7 +786,7 @@ def call_bound(kernel, generic, model, *args, static_argnums=(), donate_argnums=
 
 def _check_chain(chain):
     if not isinstance(chain, Chain):
-        raise TypeError(f"chain: expected a jaxdmp.Chain, got {type(chain).__name__}")
+        raise TypeError(f"chain: expected a jaxdmp.kinematics.Chain, got {type(chain).__name__}")
 
 
 def arrayish(x, name: str = "q"):

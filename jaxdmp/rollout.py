@@ -426,7 +426,7 @@ def without_empty_world(sc: Scenario) -> Scenario:
     return dataclasses.replace(sc, obstacles=nonempty_obstacles(sc.obstacles), obstacle_velocity=ov)
 
 
-def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, arm=None,
+def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, *, arm=None,
             config: ControlConfig = ControlConfig(), goal_traj=None,
             obstacle_traj: Obstacles | None = None, orientation_dmp: DMP | None = None
             ) -> Trajectory:

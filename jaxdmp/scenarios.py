@@ -484,7 +484,7 @@ def _check_batch(batch) -> int:
 
 def _check_spec(spec) -> None:
     if not isinstance(spec, ObstacleSpec):
-        raise TypeError(f"spec: expected jaxdmp.ObstacleSpec, got {type(spec).__name__}")
+        raise TypeError(f"spec: expected jaxdmp.scenarios.ObstacleSpec, got {type(spec).__name__}")
 
 
 def point_scenarios(batch: int, seed: int = 0, split: str = "train", family: str = "static",

@@ -343,7 +343,8 @@ def _sharded_rollout_jit(arm, dmp, g, sc, goal_traj, obstacle_traj, *, steps, dt
                          batch):
     # Values were checked outside (they may live on other hosts); inside jit `rollout` checks
     # shapes only. The constraint pins the outputs' layout to (steps, B / N per device, ...).
-    tr = rollout(dmp, g, sc, steps, dt, arm, config, goal_traj, obstacle_traj)
+    tr = rollout(dmp, g, sc, steps, dt, arm=arm, config=config, goal_traj=goal_traj,
+                 obstacle_traj=obstacle_traj)
     out = NamedSharding(mesh, P(None, SCENARIO_AXIS))
     return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, out)
                         if _is_batched(x, 0, batch, 1) else x, tr)
@@ -355,7 +356,7 @@ def _check_local_values(name, x):
     _checks.check_finite(name, x)
 
 
-def sharded_rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float,
+def sharded_rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, *,
                     arm=None, config: ControlConfig = _DEFAULT_CONFIG, goal_traj=None,
                     obstacle_traj: Obstacles | None = None,
                     mesh: Mesh | None = None) -> Trajectory:

@@ -214,7 +214,8 @@ def loss_terms(trajectory: Trajectory, scenario: Scenario, dt: float,
 
 def _check_weights(weights) -> None:
     if not isinstance(weights, LossWeights):
-        raise TypeError(f"weights: expected jaxdmp.LossWeights, got {type(weights).__name__}")
+        raise TypeError("weights: expected jaxdmp.tuning.LossWeights, got "
+                        f"{type(weights).__name__}")
     for f in dataclasses.fields(LossWeights):
         if f.name == "ee_only":
             continue
@@ -683,10 +684,12 @@ def _evaluate(arm, dmp, gains, sc, steps, dt, config, weights):
 _evaluate_jit = jax.jit(_evaluate, static_argnames=("steps", "config"))
 
 
-def evaluate(gains: Gains, dmp: DMP, scenarios, steps: int, dt: float, *, arm=None,
+def evaluate(dmp: DMP, gains: Gains, scenarios, steps: int, dt: float, *, arm=None,
              config: ControlConfig = ControlConfig(), weights: LossWeights = LossWeights(),
              family=None) -> Evaluation:
     """Loss and collision rate of `gains` on `scenarios` (a Scenario, or (Scenario, info)).
+
+    The arguments in `jaxdmp.rollout`'s order (dmp, gains, scenarios, steps, dt).
 
     family: (B,) family indices to gather per-family gains (F,) and K / D (F, 1) per scene
     (e.g. `info.family` with the gains of `tune(..., n_families=F)`); None: gains broadcast.
@@ -695,6 +698,9 @@ def evaluate(gains: Gains, dmp: DMP, scenarios, steps: int, dt: float, *, arm=No
     if not isinstance(sc, Scenario):
         raise TypeError(f"scenarios: expected a jaxdmp.Scenario or (Scenario, ScenarioInfo), "
                         f"got {type(sc).__name__}")
+    if isinstance(dmp, Gains) and isinstance(gains, DMP):
+        raise TypeError("evaluate(dmp, gains, scenarios, steps, dt): got Gains first and a DMP "
+                        "second (the order before jaxdmp 0.2); pass the DMP first, as to rollout")
     if not isinstance(gains, Gains):
         raise TypeError(f"gains: expected jaxdmp.Gains, got {type(gains).__name__}")
     if not isinstance(dmp, DMP):

@@ -494,7 +494,7 @@ def coupling(x, v, obstacles: Superquadric, mask, gains: VolumetricGains, *, c_m
              max_coupling=MAX_COUPLING) -> jax.Array:
     """The coupling phi = -grad_x U(x, v) (..., 3) by automatic differentiation, rescaled to
     |phi| <= max_coupling (the units of tau v'; default `MAX_COUPLING` = 1e4), the term
-    added inside the DMP's transformation system (`jaxdmp.dmp_acceleration`'s coupling).
+    added inside the DMP's transformation system (`jaxdmp.dmp.dmp_acceleration`'s coupling).
 
     Arguments as in `potential`; max_coupling > 0. Returns (..., 3) of the batch shape of
     x, v, the obstacles (without O), the mask and the gains (without O) broadcast together.

@@ -1,7 +1,7 @@
 """Subprocess half of tests/test_sharding.py (needs its own device count, so its own process).
 
     python tests/_sharding_worker.py devices IN.npz OUT.npz
-        four CPU devices (`jaxdmp.cpu_devices(4)` first thing): sharded rollouts in float32
+        four CPU devices (`jaxdmp.sharding.cpu_devices(4)` first thing): sharded rollouts in float32
         (with a goal trajectory) and float64 (with a gradient, under jit), a small arm case.
     python tests/_sharding_worker.py multihost IN.npz OUT.npz PORT N_PROCESSES PROCESS_ID
         one of N processes on localhost: global mesh, sharded rollout on the global batch from

@@ -34,7 +34,7 @@ def gen3():
 @pytest.fixture(scope="module")
 def functional(gen3):
     chain, frames = gen3.chain, np.asarray(gen3.link_frames)
-    return jaxdmp.FunctionalArm.create(
+    return jaxdmp.arm.FunctionalArm.create(
         lambda q: kin.chain_fk(chain, q, None)[frames],
         gen3.local_capsules, gen3.q_lower, gen3.q_upper, qd_max=gen3.qd_max,
         ee_pose_fn=lambda q: kin.chain_fk(chain, q, None)[gen3.ee_frame] @ gen3.tool,
@@ -47,9 +47,9 @@ def random_q(n, seed=0):
 
 def test_gen3_arm_metadata(gen3):
     assert gen3.dof == 7 and gen3.n_links == 8
-    assert gen3.link_names == jaxdmp.kinova_gen3().frame_names[:8]
+    assert gen3.link_names == jaxdmp.robots.kinova_gen3().frame_names[:8]
     assert gen3.ee_frame == 8
-    np.testing.assert_array_equal(gen3.limited, jaxdmp.kinova_gen3().limited)
+    np.testing.assert_array_equal(gen3.limited, jaxdmp.robots.kinova_gen3().limited)
     np.testing.assert_allclose(gen3.qd_max, [1.3963] * 4 + [1.2218] * 3)
     adjacent = {(i, i + 1) for i in range(7)}
     assert not adjacent & set(gen3.self_pairs)
@@ -67,9 +67,9 @@ def test_capsules_match_table_and_fk(gen3, camera):
     base[:3, 3] = [0.5, -0.2, 0.1]
     arm = (jaxdmp.kinova_gen3_arm(base=base) if camera is None
            else jaxdmp.kinova_gen3_arm(base=base, camera=camera))
-    caps = jaxdmp.capsules(arm, q)
+    caps = jaxdmp.arm.capsules(arm, q)
     assert caps.batch_shape == (4, 8)
-    poses = np.asarray(jaxdmp.forward_kinematics(jaxdmp.kinova_gen3(), q, base))
+    poses = np.asarray(jaxdmp.forward_kinematics(jaxdmp.robots.kinova_gen3(), q, base))
     for i, (p1, p2, r) in enumerate(TABLE if camera is False else TABLE_CAMERA):
         for end, p in ((caps.a, p1), (caps.b, p2)):
             expected = poses[:, i, :3, :3] @ np.asarray(p, float) + poses[:, i, :3, 3]
@@ -84,7 +84,7 @@ def test_capsules_match_table_and_fk(gen3, camera):
 @jax.vmap
 def autodiff_link_jacobians(q):
     """(8, 6, 7) by forward-mode autodiff of the Gen3 FK (links 0-7)."""
-    chain = jaxdmp.kinova_gen3()
+    chain = jaxdmp.robots.kinova_gen3()
     fk = lambda x: kin.chain_fk(chain, x, None)[:8]  # noqa: E731
     rot = fk(q)[:, :3, :3]
     jv = jax.jacfwd(lambda x: fk(x)[:, :3, 3])(q)
@@ -120,19 +120,19 @@ def test_point_jacobian_matches_autodiff(gen3):
 
     points = jax.jit(jax.vmap(world))(q, links)  # (2, 3, 3)
     expected = jax.jit(jax.vmap(jax.jacfwd(world)))(q, links)  # (2, 3, 3, 7)
-    jac = jaxdmp.point_jacobian(k, links, points)  # (2, 3) points -> (2, 3, 3, 7)
+    jac = jaxdmp.arm.point_jacobian(k, links, points)  # (2, 3) points -> (2, 3, 3, 7)
     assert jac.shape == (2, 3, 3, 7)
     np.testing.assert_allclose(jac, expected, atol=1e-12)
     # One point per configuration: link (...,), point (..., 3).
-    one = jaxdmp.point_jacobian(k, links[:, 0], points[:, 0])
+    one = jaxdmp.arm.point_jacobian(k, links[:, 0], points[:, 0])
     np.testing.assert_allclose(one, jac[:, 0], atol=1e-15)
     # At a link origin the point Jacobian is the link's linear Jacobian.
-    np.testing.assert_allclose(jaxdmp.point_jacobian(k, 5, k.link_poses[:, 5, :3, 3]),
+    np.testing.assert_allclose(jaxdmp.arm.point_jacobian(k, 5, k.link_poses[:, 5, :3, 3]),
                                k.link_jacobians[:, 5, :3], atol=1e-15)
     with pytest.raises(ValueError, match="indices"):
-        jaxdmp.point_jacobian(k, 8, points[:, 0])
+        jaxdmp.arm.point_jacobian(k, 8, points[:, 0])
     with pytest.raises(TypeError, match="integer"):
-        jaxdmp.point_jacobian(k, 1.0, points[:, 0])
+        jaxdmp.arm.point_jacobian(k, 1.0, points[:, 0])
 
 
 def dense(cols, shape):
@@ -204,7 +204,7 @@ def test_functional_arm_matches_arm(gen3, functional):
         assert getattr(functional, attr) == getattr(gen3, attr)
     for attr in ("q_lower", "q_upper", "limited", "qd_max"):
         np.testing.assert_array_equal(getattr(functional, attr), getattr(gen3, attr))
-    np.testing.assert_allclose(jaxdmp.capsules(functional, q).a, jaxdmp.capsules(gen3, q).a,
+    np.testing.assert_allclose(jaxdmp.arm.capsules(functional, q).a, jaxdmp.arm.capsules(gen3, q).a,
                                atol=1e-12)
 
 
@@ -243,7 +243,7 @@ def test_errors(gen3):
 def test_self_pairs_rederived_by_sampling(dof, camera):
     arm = jaxdmp.kinova_gen3_arm(dof=dof, camera=camera)
     # Another seed than the one the stored lists came from.
-    assert jaxdmp.derive_self_pairs(arm, n_samples=4000, seed=123) == arm.self_pairs
+    assert jaxdmp.arm.derive_self_pairs(arm, n_samples=4000, seed=123) == arm.self_pairs
 
 
 def test_always_overlapping_pairs_are_dropped(gen3):
@@ -253,7 +253,7 @@ def test_always_overlapping_pairs_are_dropped(gen3):
     caps = jaxdmp.Capsule(gen3.local_capsules.a, gen3.local_capsules.b, jnp.asarray(radius))
     fat = jaxdmp.Arm.create(gen3.chain, gen3.link_names, caps)
     assert fat.self_pairs == arm_mod._all_pairs(fat)
-    pairs = jaxdmp.derive_self_pairs(fat, n_samples=2000)
+    pairs = jaxdmp.arm.derive_self_pairs(fat, n_samples=2000)
     dropped = set(fat.self_pairs) - set(pairs)
     assert (1, 3) in dropped and all(1 in p for p in dropped)
-    assert jaxdmp.derive_self_pairs(gen3, n_samples=2000, margin=0.03) != gen3.self_pairs
+    assert jaxdmp.arm.derive_self_pairs(gen3, n_samples=2000, margin=0.03) != gen3.self_pairs

@@ -62,7 +62,7 @@ def test_nearest_not_much_slower_than_numpy(nearest_case):
 
 
 def test_fk_not_much_slower_than_numpy():
-    chain = jaxdmp.kinova_gen3()
+    chain = jaxdmp.robots.kinova_gen3()
     q = np.random.default_rng(0).uniform(-3, 3, (1024, chain.dof)).astype(np.float32)
     qj = jnp.asarray(q)
     fn = jax.jit(lambda q: jaxdmp.forward_kinematics(chain, q))

@@ -128,7 +128,7 @@ def test_one_step_never_turns_past_pointing_away():
     x0, goal = np.zeros(3), np.array([1.0, 0.0, 0.0])
     obs = sphere_obstacles([[0.3, 0.08, 0.0]], [0.05])
     dmp = jaxdmp.dmp_params(dim=3, form="simplified", K=100.0)
-    state = jaxdmp.DMPState(np.zeros(3), np.array([0.5, 0.0, 0.0]), np.ones(()))
+    state = jaxdmp.dmp.DMPState(np.zeros(3), np.array([0.5, 0.0, 0.0]), np.ones(()))
     closest = np.array([0.3, 0.08, 0.0]) - 0.05 * np.array([0.3, 0.08, 0.0]) / np.hypot(0.3, 0.08)
     for gamma, want in ((1e5, -closest), (-1e5, closest)):
         from jaxdmp.control import point_step

@@ -131,7 +131,7 @@ def test_batch_of_robots_equals_each_robot(model, ctl):
     q1, q2 = (q0 + rng.normal(0, 0.02, (n, 1, 7)) for _ in range(2))
     qd1, qd2 = (rng.normal(0, 0.2, (n, 1, 7)) for _ in range(2))
     obs = jaxdmp.obstacles(jaxdmp.sphere(centres, radii))
-    state = jaxdmp.controller_state(arm, dmp, q0, goals)
+    state = jaxdmp.controller.controller_state(arm, dmp, q0, goals)
     step = lambda st, q, qd, dt: jaxdmp.controller_step(  # noqa: E731
         arm, dmp, gains, st, q, qd, goals, None, obs, dt, monitor_config=None)
     state, _ = step(state, q1, qd1, DT)
@@ -231,7 +231,7 @@ def test_bad_input_names_the_argument(model, ctl):
         ctl.remove(99)
     with pytest.raises(ValueError, match="goal: expected shape"):
         ctl.set_goal([0.1, 0.2])
-    state = jaxdmp.controller_state(arm, dmp, Q0[None], goal[None])
+    state = jaxdmp.controller.controller_state(arm, dmp, Q0[None], goal[None])
     obs = jaxdmp.obstacles(jaxdmp.sphere(CENTRES, RADII))
     with pytest.raises(ValueError, match="q: last axis must have size 7"):
         jaxdmp.controller_step(arm, dmp, gains, state, np.zeros((1, 6)), None, goal[None],
@@ -276,7 +276,7 @@ def test_synchronous_dispatch_after_building_the_arm():
 def test_float32_stays_float32(model):
     arm, _, _, goal = model
     dmp32 = jaxdmp.dmp_params(dtype=np.float32)
-    state = jaxdmp.controller_state(arm, dmp32, Q0[None].astype(np.float32),
+    state = jaxdmp.controller.controller_state(arm, dmp32, Q0[None].astype(np.float32),
                                     goal[None].astype(np.float32))
     assert state.x0.dtype == jnp.float32 and state.s.dtype == jnp.float32
 

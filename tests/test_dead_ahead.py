@@ -14,7 +14,7 @@ import pytest
 import jaxdmp
 from jaxdmp.control import ControlConfig, point_step
 
-GAMMA, BETA = jaxdmp.GAMMA_SEED, jaxdmp.BETA_PYDMP
+GAMMA, BETA = jaxdmp.field.GAMMA_SEED, jaxdmp.field.BETA_PYDMP
 SPEED, DIST, RADIUS = 0.8, 0.4, 0.1  # |v| (m), centre distance ahead (m), sphere radius (m)
 
 
@@ -23,7 +23,7 @@ def _field(centre, x, v):
     """The steering term the point step applies, sphere `centre` (3,) of RADIUS, at x, v."""
     dmp = jaxdmp.dmp_params(dim=3, form="simplified")
     obs = jaxdmp.obstacles(jaxdmp.sphere(centre[None], jnp.asarray([RADIUS])))
-    state = jaxdmp.DMPState(x, v, jnp.ones(()))
+    state = jaxdmp.dmp.DMPState(x, v, jnp.ones(()))
     _, rec = point_step(dmp, jaxdmp.gains(gamma=GAMMA, beta=BETA), state, x + 2.0 * v, x, obs,
                         0.01, ControlConfig())
     return rec.field
@@ -113,7 +113,7 @@ def test_float32_turn_bound_never_reverses_the_term_behind(beta):
     v = (speed[:, None] * u).astype(np.float32)
     f32 = np.float32
     obs = jaxdmp.obstacles(jaxdmp.sphere(centre[:, None], radius[:, None].astype(f32)))
-    state = jaxdmp.DMPState(x, v, np.ones(n, f32))
+    state = jaxdmp.dmp.DMPState(x, v, np.ones(n, f32))
     _, rec = point_step(jaxdmp.dmp_params(dim=3, form="simplified", dtype=f32),
                         jaxdmp.gains(gamma=GAMMA, beta=beta, dtype=f32), state, x + u, x, obs,
                         0.01, ControlConfig())

@@ -268,7 +268,7 @@ def test_broadcasting_leading_dims():
 def test_pairwise_against_oracle():
     a1, b1, r1 = random_capsules(12, zero_frac=0.3)
     a2, b2, r2 = random_capsules(9, zero_frac=0.3)
-    sep = jaxdmp.pairwise_separation(caps(a1, b1, r1), caps(a2, b2, r2))
+    sep = jaxdmp.geometry.pairwise_separation(caps(a1, b1, r1), caps(a2, b2, r2))
     assert sep.distance.shape == (12, 9)
     want = np.array([[oracles.capsule_distance(a1[i], b1[i], r1[i], a2[j], b2[j], r2[j])
                       for j in range(9)] for i in range(12)])
@@ -310,7 +310,7 @@ def test_nearest_with_mask_against_brute_force(spheres):
                 assert abs(float(near.separation.distance[bi, i]) - d.min()) < 1e-12
             else:
                 assert not near.valid[bi, i]
-                assert float(near.separation.distance[bi, i]) == jaxdmp.NO_CONTACT
+                assert float(near.separation.distance[bi, i]) == jaxdmp.geometry.NO_CONTACT
     assert np.all(np.isfinite(near.separation.point_x))
 
 

@@ -64,8 +64,8 @@ def test_joint_dmp_is_the_dmp_on_q(arm):
     rng = np.random.default_rng(3)
     p = dmp_params(dim=7, n_basis=8, weights=0.05 * rng.normal(size=(7, 8)), tau=2.0)
     steps = 80
-    tr = rollout(p, gains(), scenario(Q0, QG, empty_world()), steps, DT, arm,
-                 ControlConfig(space="joint", avoidance="ee"))
+    tr = rollout(p, gains(), scenario(Q0, QG, empty_world()), steps, DT, arm=arm,
+                 config=ControlConfig(space="joint", avoidance="ee"))
     ref = np_hoffmann(p, Q0[0], QG[0], DT, steps)
     # The reference stays inside the velocity limits, so nothing scales the command.
     assert np.abs(np.diff(ref, axis=0) / DT).max() < float(np.min(arm.qd_max))
@@ -93,8 +93,8 @@ def test_joint_dmp_against_movement_primitives(arm):
     assert np.abs(np.diff(y, axis=0) / DT).max() < float(np.min(arm.qd_max))
     alpha_y, beta_y = float(np.mean(ref.alpha_y)), float(np.mean(ref.beta_y))
     p = dmp_params(dim=7, form="simplified", K=alpha_y * beta_y, D=alpha_y, tau=2.0)
-    tr = rollout(p, gains(), scenario(Q0, goal, empty_world()), len(t) - 1, DT, arm,
-                 ControlConfig(space="joint", avoidance="ee"))
+    tr = rollout(p, gains(), scenario(Q0, goal, empty_world()), len(t) - 1, DT, arm=arm,
+                 config=ControlConfig(space="joint", avoidance="ee"))
     np.testing.assert_allclose(np.asarray(tr.q[:, 0]), y[1:], rtol=0, atol=1e-12)
 
 
@@ -107,8 +107,8 @@ def test_joint_imitation_reproduces_the_demonstration(arm):
     demo = min_jerk(Q0[0], QG[0], 201)
     p = imitate(demo, DT, n_basis=40)
     assert p.dim == 7
-    tr = rollout(p, gains(), scenario(demo[:1], demo[-1:], empty_world()), 200, DT, arm,
-                 ControlConfig(space="joint", avoidance="ee"))
+    tr = rollout(p, gains(), scenario(demo[:1], demo[-1:], empty_world()), 200, DT, arm=arm,
+                 config=ControlConfig(space="joint", avoidance="ee"))
     q = np.asarray(tr.q[:, 0])
     np.testing.assert_allclose(q, np_hoffmann(p, demo[0], demo[-1], DT, 200), atol=1e-12)
     assert np.abs(q - demo[1:]).max() < 1e-2
@@ -118,8 +118,8 @@ def test_joint_imitation_reproduces_the_demonstration(arm):
 def blocked(arm):
     """A sphere on the end effector's path of the unobstructed joint motion."""
     p = dmp_params(dim=7)
-    free = rollout(p, gains(), scenario(Q0, QG, empty_world()), 300, DT, arm,
-                   ControlConfig(space="joint", avoidance="ee"))
+    free = rollout(p, gains(), scenario(Q0, QG, empty_world()), 300, DT, arm=arm,
+                   config=ControlConfig(space="joint", avoidance="ee"))
     centre = np.asarray(free.x[120, 0])
     return p, centre, 0.05
 
@@ -129,8 +129,8 @@ def test_joint_space_avoidance_keeps_links_out(arm, blocked, avoidance):
     p, centre, radius = blocked
     obs = jaxdmp.obstacles(jaxdmp.sphere(centre[None], np.array([radius])))
     g = gains()
-    tr = rollout(p, g, scenario(Q0, QG, obs), 300, DT, arm,
-                 ControlConfig(space="joint", avoidance=avoidance))
+    tr = rollout(p, g, scenario(Q0, QG, obs), 300, DT, arm=arm,
+                 config=ControlConfig(space="joint", avoidance=avoidance))
     q = np.asarray(tr.q[:, 0])
     clear = link_clearance(arm, q, centre, radius)
     assert np.all(np.isfinite(q))
@@ -161,8 +161,8 @@ def test_joint_limits_hold_against_an_overshooting_dmp(arm, avoidance):
     p = dmp_params(dim=7, n_basis=8, weights=w)
     free = np_hoffmann(p, q0[0], qg[0], DT, 200)
     assert free[:, j].max() > hi + 0.1  # the unconstrained DMP crosses the limit
-    tr = rollout(p, gains(), scenario(q0, qg, empty_world()), 200, DT, arm,
-                 ControlConfig(space="joint", avoidance=avoidance))
+    tr = rollout(p, gains(), scenario(q0, qg, empty_world()), 200, DT, arm=arm,
+                 config=ControlConfig(space="joint", avoidance=avoidance))
     q = np.asarray(tr.q[:, 0, j])
     assert q.max() <= hi + 1e-9
     assert np.abs(np.asarray(tr.qdot[:, 0])).max(0).max() <= float(np.max(arm.qd_max)) + 1e-9
@@ -172,7 +172,7 @@ def test_controller_in_joint_space_equals_rollout(arm, blocked):
     p, centre, radius = blocked
     obs = jaxdmp.obstacles(jaxdmp.sphere(centre[None], np.array([radius])))
     cfg = ControlConfig(space="joint")
-    tr = rollout(p, gains(), scenario(Q0, QG, obs), 40, DT, arm, cfg)
+    tr = rollout(p, gains(), scenario(Q0, QG, obs), 40, DT, arm=arm, config=cfg)
     ctl = jaxdmp.Controller(arm, p, gains(), capacity=4, config=cfg, dt=DT, dtype=np.float64)
     ctl.add_sphere(centre, radius)
     ctl.reset(Q0[0], QG[0])
@@ -198,17 +198,17 @@ def test_joint_space_bad_input(arm):
     p7, p3 = dmp_params(dim=7), dmp_params(dim=3)
     joint = ControlConfig(space="joint")
     with pytest.raises(ValueError, match="dimension 7"):
-        rollout(p3, gains(), scenario(Q0, QG, obs), 5, DT, arm, joint)
+        rollout(p3, gains(), scenario(Q0, QG, obs), 5, DT, arm=arm, config=joint)
     with pytest.raises(ValueError, match="space='joint'"):
-        rollout(p7, gains(), scenario(Q0, QG[:, :3], obs), 5, DT, arm)
+        rollout(p7, gains(), scenario(Q0, QG[:, :3], obs), 5, DT, arm=arm)
     with pytest.raises(ValueError, match="needs an arm"):
-        rollout(p7, gains(), scenario(np.zeros(3), np.ones(3), obs), 5, DT, None, joint)
+        rollout(p7, gains(), scenario(np.zeros(3), np.ones(3), obs), 5, DT, arm=None, config=joint)
     far = QG.copy()
     far[0, 1] = 3.0  # joint 2's limit is 2.24 rad
     with pytest.raises(ValueError, match="joint 1 of the joint-space goal"):
-        rollout(p7, gains(), scenario(Q0, far, obs), 5, DT, arm, joint)
+        rollout(p7, gains(), scenario(Q0, far, obs), 5, DT, arm=arm, config=joint)
     with pytest.raises(ValueError, match="goal: last axis"):
-        rollout(p7, gains(), scenario(Q0, QG[:, :6], obs), 5, DT, arm, joint)
+        rollout(p7, gains(), scenario(Q0, QG[:, :6], obs), 5, DT, arm=arm, config=joint)
     with pytest.raises(ValueError, match="space"):
         ControlConfig(space="task")
     with pytest.raises(ValueError, match="dimension 7"):
@@ -219,4 +219,4 @@ def test_joint_space_bad_input(arm):
     with pytest.raises(ValueError, match="joint-space goal"):
         ctl.reset(Q0[0], far[0])
     with pytest.raises(ValueError, match="space='joint'"):
-        jaxdmp.tuning.evaluate(gains(), p7, scenario(Q0, QG, obs), 10, DT, arm=arm, config=joint)
+        jaxdmp.tuning.evaluate(p7, gains(), scenario(Q0, QG, obs), 10, DT, arm=arm, config=joint)

@@ -63,7 +63,7 @@ def table_fk(q):
 
 @pytest.fixture(scope="module")
 def chain():
-    return jaxdmp.kinova_gen3()
+    return jaxdmp.robots.kinova_gen3()
 
 
 @pytest.fixture(scope="module")
@@ -274,7 +274,7 @@ def test_tree_chain_and_prismatic_joint():
     origins = np.stack([np.eye(4), trans([0, 0, 0.3]) @ rx(0.2), trans([0.1, 0, 0]),
                         trans([0, 0.2, 0]) @ rz(0.4)])
     axes = np.array([[0, 0, 0], [1.0, 2.0, 2.0], [0, 1, 0], [1, 0, 0]])
-    tree = jaxdmp.Chain.create(["root", "a", "b", "c"], [-1, 0, 1, 0],
+    tree = jaxdmp.kinematics.Chain.create(["root", "a", "b", "c"], [-1, 0, 1, 0],
                                ["fixed", "revolute", "prismatic", "continuous"], origins, axes,
                                lower=[-1, 0, np.nan], upper=[1, 0.5, np.nan])
     assert not tree.is_serial and tree.dof == 3
@@ -370,8 +370,8 @@ def test_errors(chain):
     with pytest.raises(TypeError, match="Chain"):
         jaxdmp.forward_kinematics("gen3", np.zeros(7))
     with pytest.raises(ValueError, match="parents"):
-        jaxdmp.Chain.create(["a", "b"], [-1, 1], ["fixed", "revolute"], np.stack([np.eye(4)] * 2),
-                            np.zeros((2, 3)))
+        jaxdmp.kinematics.Chain.create(["a", "b"], [-1, 1], ["fixed", "revolute"],
+                                       np.stack([np.eye(4)] * 2), np.zeros((2, 3)))
     # Inside jit, values are not checked (tracers), shapes still are.
     f = jax.jit(lambda q: jaxdmp.forward_kinematics(chain, q))
     assert bool(jnp.isnan(f(jnp.full(7, jnp.nan))).any())
@@ -392,9 +392,9 @@ def test_component_fk_scan_and_tree_paths_against_hand_built_poses():
                         trans([0, 0.2, 0.05]) @ rx(-0.4), trans([0.0, 0.0, 0.12])])
     axes = np.array([[0, 0, 0], [1.0, 2.0, 2.0], [0, 1, 0], [0.3, -0.2, 1.0], [0, 0, 0]])
     types = ["fixed", "revolute", "prismatic", "continuous", "fixed"]
-    serial = jaxdmp.Chain.create(["r", "a", "b", "c", "tip"], [-1, 0, 1, 2, 3], types,
+    serial = jaxdmp.kinematics.Chain.create(["r", "a", "b", "c", "tip"], [-1, 0, 1, 2, 3], types,
                                  origins, axes, lower=[-1, 0, np.nan], upper=[1, 0.5, np.nan])
-    tree = jaxdmp.Chain.create(["r", "a", "b", "c", "tip"], [-1, 0, 1, 0, 3], types,
+    tree = jaxdmp.kinematics.Chain.create(["r", "a", "b", "c", "tip"], [-1, 0, 1, 0, 3], types,
                                origins, axes, lower=[-1, 0, np.nan], upper=[1, 0.5, np.nan])
     assert serial.is_serial and not tree.is_serial
     qs = np.array([[0.7, 0.25, -1.1], [-0.3, 0.1, 2.0]])

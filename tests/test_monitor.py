@@ -70,10 +70,10 @@ def test_link_obstacle_nearest_and_self_collision(arm):
                 assert abs(float(got.separation.distance[bi, 0, k]) - d.min()) < 1e-10
             else:
                 assert not bool(got.valid[bi, 0, k])
-                assert float(got.separation.distance[bi, 0, k]) == jaxdmp.NO_CONTACT
+                assert float(got.separation.distance[bi, 0, k]) == jaxdmp.geometry.NO_CONTACT
             allp = np.asarray(res.all_obstacles.distance[bi, 0, k])
-            np.testing.assert_allclose(allp, np.where(np.isfinite(d), d, jaxdmp.NO_CONTACT),
-                                       atol=1e-10)
+            np.testing.assert_allclose(
+                allp, np.where(np.isfinite(d), d, jaxdmp.geometry.NO_CONTACT), atol=1e-10)
         for p, (i, j) in enumerate(arm.self_pairs):
             want = oracle_d(link, i, link, j)
             self_d.append(want)

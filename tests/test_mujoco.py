@@ -29,7 +29,7 @@ def arm():
 
 @pytest.fixture(scope="module")
 def scenes(arm):
-    sc, info = jaxdmp.arm_scenarios(arm, 4, seed=0, family="static")
+    sc, info = jaxdmp.scenarios.arm_scenarios(arm, 4, seed=0, family="static")
     keep = [i for i in range(4) if int(info.n_obstacles[i]) > 0]
     assert len(keep) >= 3
     return sc, keep

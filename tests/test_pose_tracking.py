@@ -68,10 +68,10 @@ def test_the_pose_converges_and_the_orientation_is_free_without_it(arm, task, av
     q_goal = pr.quaternion_from_matrix(r_goal)
     cfg = ControlConfig(avoidance=avoidance)
     free = rollout(dmp_params(), gains(), scenario(Q0, goal[None], empty_world()), 200, DT,
-                   arm, cfg)
+                   arm=arm, config=cfg)
     tracked = rollout(dmp_params(), gains(), scenario(Q0, goal[None], empty_world(),
                                                       goal_orientation=q_goal[None]),
-                      200, DT, arm, cfg)
+                      200, DT, arm=arm, config=cfg)
     for tr, max_angle in ((free, None), (tracked, 2e-3)):
         end = np.asarray(arm.kinematics(tr.q[-1]).ee_pose[0])
         assert np.linalg.norm(end[:3, 3] - goal) < 1e-3
@@ -97,7 +97,7 @@ def test_the_hand_follows_the_orientation_dmp(arm, task):
     p = dmp_params(tau=2.0)
     tr = rollout(p, gains(), scenario(Q0, goal[None], empty_world(),
                                       goal_orientation=q_goal[None]),
-                 150, DT, arm, ControlConfig(avoidance="ee"))
+                 150, DT, arm=arm, config=ControlConfig(avoidance="ee"))
     q_start = pr.quaternion_from_matrix(pose[:3, :3])
     ref = ori.orientation_rollout(p, q_start, q_goal, DT, 150)
     fk = np.asarray(arm.kinematics(tr.q[:, 0]).ee_pose[:, :3, :3])
@@ -116,7 +116,7 @@ def test_pose_tracking_keeps_the_links_out(arm, task):
     tr = rollout(dmp_params(), g, scenario(Q0, goal[None], obs,
                                            goal_orientation=pr.quaternion_from_matrix(
                                                r_goal)[None]),
-                 200, DT, arm, ControlConfig())
+                 200, DT, arm=arm, config=ControlConfig())
     caps = arm.kinematics(tr.q[:, 0]).capsules
     a, b, r = (np.asarray(u) for u in (caps.a, caps.b, caps.radius))
     d = b - a
@@ -137,7 +137,7 @@ def test_gradient_through_the_pose_task(arm, task):
 
     def loss(k):
         odmp = dmp_params(K=k)
-        tr = rollout(dmp_params(), gains(), sc, 12, DT, arm, cfg, orientation_dmp=odmp)
+        tr = rollout(dmp_params(), gains(), sc, 12, DT, arm=arm, config=cfg, orientation_dmp=odmp)
         return jnp.sum(ori.quaternion_error(q_goal, tr.orientation[-1, 0]) ** 2)
 
     k = 156.25
@@ -159,17 +159,18 @@ def test_pose_tracking_bad_input(arm, task):
         scenario(np.zeros(3), goal, obs, goal_orientation=np.array([1.0, 0, 0, 0]))
     sc = scenario(Q0, goal[None], obs, goal_orientation=np.array([[1.0, 0, 0, 0]]))
     with pytest.raises(ValueError, match="tau"):
-        rollout(dmp_params(), gains(), sc, 5, DT, arm, orientation_dmp=dmp_params(tau=2.0))
+        rollout(dmp_params(), gains(), sc, 5, DT, arm=arm, orientation_dmp=dmp_params(tau=2.0))
     with pytest.raises(ValueError, match="dimension 3"):
-        rollout(dmp_params(), gains(), sc, 5, DT, arm, orientation_dmp=dmp_params(dim=4))
+        rollout(dmp_params(), gains(), sc, 5, DT, arm=arm, orientation_dmp=dmp_params(dim=4))
     with pytest.raises(ValueError, match="no goal_orientation"):
-        rollout(dmp_params(), gains(), scenario(Q0, goal[None], obs), 5, DT, arm,
+        rollout(dmp_params(), gains(), scenario(Q0, goal[None], obs), 5, DT, arm=arm,
                 orientation_dmp=dmp_params())
     with pytest.raises(ValueError, match="orientation_weight"):
         ControlConfig(orientation_weight=0.0)
     joint = scenario(Q0, Q0, obs, goal_orientation=np.array([[1.0, 0, 0, 0]]))
     with pytest.raises(ValueError, match="Cartesian space"):
-        rollout(dmp_params(dim=7), gains(), joint, 5, DT, arm, ControlConfig(space="joint"))
+        rollout(dmp_params(dim=7), gains(), joint, 5, DT, arm=arm,
+                config=ControlConfig(space="joint"))
 
 
 def test_controller_tracks_the_pose_as_the_rollout(arm, task):
@@ -181,7 +182,7 @@ def test_controller_tracks_the_pose_as_the_rollout(arm, task):
     cfg = ControlConfig()
     tr = rollout(dmp_params(), gains(), scenario(Q0, goal[None], obs,
                                                  goal_orientation=q_goal[None]),
-                 30, DT, arm, cfg)
+                 30, DT, arm=arm, config=cfg)
     ctl = jaxdmp.Controller(arm, dmp_params(), gains(), capacity=4, config=cfg, dt=DT,
                             dtype=np.float64)
     ctl.add_sphere([0.3, 0.3, 0.9], 0.05)

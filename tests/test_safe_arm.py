@@ -60,7 +60,7 @@ def scenes(arm):
     """8 held-out scenes + a start outside joint_2's limit + a start inside an obstacle,
     one batch (one compile per controller), float64. The scenes' obstacles become spheres
     at their `a` ends (bars included), for the rollout and the oracle alike."""
-    held, _ = jaxdmp.arm_scenarios(arm, 8, seed=11, split="test", family="static")
+    held, _ = jaxdmp.scenarios.arm_scenarios(arm, 8, seed=11, split="test", family="static")
     start = np.asarray(held.start, np.float64).copy()
     goal = np.asarray(held.goal, np.float64).copy()
     caps = held.obstacles.capsules
@@ -254,7 +254,7 @@ def test_link_between_an_obstacle_and_another_arm(arm):
     the two, the other gap closed to 0.4 mm), so every gap stays above half of d_s (brute
     force: every link against the sphere and every link pair, exact enumeration), where
     the end-effector-only controller touches."""
-    sc, _ = jaxdmp.arm_scenarios(arm, 64, seed=2026, split="test", family="static",
+    sc, _ = jaxdmp.scenarios.arm_scenarios(arm, 64, seed=2026, split="test", family="static",
                                  n_arms=2)
     one = jax.tree.map(lambda v: v[29:30], sc)
     caps, mask = one.obstacles.capsules, np.asarray(one.obstacles.mask)[0]
@@ -289,7 +289,7 @@ def test_link_between_two_obstacles(arm):
     nearest only, the nearest alternated step by step and the links went 1 cm into a sphere),
     so every link stays at d_s (brute force: every link against every obstacle, exact
     enumeration at every step)."""
-    sc, _ = jaxdmp.arm_scenarios(arm, 256, seed=2026, split="test", family="static")
+    sc, _ = jaxdmp.scenarios.arm_scenarios(arm, 256, seed=2026, split="test", family="static")
     one = jax.tree.map(lambda v: v[177:178], sc)
     caps, mask = one.obstacles.capsules, np.asarray(one.obstacles.mask)[0]
     oa, ob, orad = (np.asarray(v, float)[0][mask] for v in (caps.a, caps.b, caps.radius))

@@ -54,7 +54,7 @@ def test_scenario_info_by_hand(arm):
     np.testing.assert_array_equal(info.n_obstacles, [2, 0])
     np.testing.assert_array_equal(np.asarray(info.moving)[:, 0], [True, False])
     # Accepted by tune / evaluate like a generator's info.
-    ev = jaxdmp.evaluate(jaxdmp.gains(), jaxdmp.dmp_params(), (sc, info), 8, 0.01, arm=arm)
+    ev = jaxdmp.tuning.evaluate(jaxdmp.dmp_params(), jaxdmp.gains(), (sc, info), 8, 0.01, arm=arm)
     assert np.isfinite(ev.loss)
     with pytest.raises(TypeError, match="family"):
         R.scenario_info(sc, arm, family=np.array([0.5, 1.0]))

@@ -137,7 +137,7 @@ def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sharding")
     np.savez(tmp / "in.npz", **INPUTS)
     inp, port = tmp / "in.npz", _free_port()
-    # The devices worker asks for its 4 devices itself, with jaxdmp.cpu_devices(4).
+    # The devices worker asks for its 4 devices itself, with jaxdmp.sharding.cpu_devices(4).
     jobs = {"devices": _Job(tmp, "devices", ["devices", inp], None)}
     for p in range(2):
         jobs[f"host{p}"] = _Job(tmp, f"host{p}", ["multihost", inp, port, 2, p], 2)

@@ -223,9 +223,9 @@ def tuned():
     res = T.tune(dmp, train, STEPS, DT, iterations=40, gains=start, batch_size=32,
                  progress=False)
     rows = {
-        "seed (gamma 35)": T.evaluate(gains(gamma=GAMMA_SEED, dtype=F32), dmp, test, STEPS, DT),
-        "published (1000, 20/pi)": T.evaluate(start, dmp, test, STEPS, DT),
-        "tuned": T.evaluate(res.gains, res.dmp, test, STEPS, DT),
+        "seed (gamma 35)": T.evaluate(dmp, gains(gamma=GAMMA_SEED, dtype=F32), test, STEPS, DT),
+        "published (1000, 20/pi)": T.evaluate(dmp, start, test, STEPS, DT),
+        "tuned": T.evaluate(res.dmp, res.gains, test, STEPS, DT),
     }
     return res, rows
 
@@ -269,7 +269,7 @@ def test_per_family_gains_and_sampler(field):
     assert res.gains.gamma.shape == (3,) and res.dmp.K.shape == (3, 1)
     assert res.history["gamma"].shape == (3, 3) and res.compiles == 1
     test, info = field
-    ev = T.evaluate(res.gains, res.dmp, (test, info), 40, 0.02, family=info.family)
+    ev = T.evaluate(res.dmp, res.gains, (test, info), 40, 0.02, family=info.family)
     # Gathered per scene, the gains equal those of each scene's family.
     per_scene = T.family_gains(res.gains, info.family)
     np.testing.assert_array_equal(per_scene.gamma, np.asarray(res.gains.gamma)[info.family])
@@ -497,7 +497,7 @@ def test_early_stopping_returns_the_best_held_out_gains(small_pool):
     assert float(res.gains.gamma) == pytest.approx(200.0, rel=1e-6)
     h = res.history["held_out_loss"]
     assert np.isnan(h[0]) and np.isnan(h[2]) and np.all(np.isfinite(h[[1, 3]]))
-    start_eval = T.evaluate(start, dmp, test, 60, 0.02)
+    start_eval = T.evaluate(dmp, start, test, 60, 0.02)
     assert res.held_out_start["loss"] == pytest.approx(start_eval.loss, rel=1e-5)
     assert np.all(h[[1, 3]] > start_eval.loss)
 

@@ -99,12 +99,12 @@ def test_gen3_files_load_from_path_string_bytes():
 
 
 def test_kinova_gen3_cached_and_both_variants_match_pytorch_kinematics():
-    assert jaxdmp.kinova_gen3() is jaxdmp.kinova_gen3(7)
-    six = jaxdmp.kinova_gen3(6)
+    assert jaxdmp.robots.kinova_gen3() is jaxdmp.robots.kinova_gen3(7)
+    six = jaxdmp.robots.kinova_gen3(6)
     assert six.dof == 6 and six.n_frames == 8 and six.frame_names[2] == "bicep_link"
     np.testing.assert_array_equal(six.limited, [False, True, True, False, True, False])
     np.testing.assert_allclose(np.asarray(six.upper)[np.asarray(six.limited)], [2.24, 2.57, 2.09])
-    for dof, chain in ((7, jaxdmp.kinova_gen3()), (6, six)):
+    for dof, chain in ((7, jaxdmp.robots.kinova_gen3()), (6, six)):
         ref = pk.build_serial_chain_from_urdf(urdf_text(f"gen3_{dof}dof.urdf"),
                                               "end_effector_link").to(dtype=torch.float64)
         q = np.random.default_rng(dof).uniform(-3, 3, (16, dof))
@@ -112,7 +112,7 @@ def test_kinova_gen3_cached_and_both_variants_match_pytorch_kinematics():
         expected = np.stack([out[n].get_matrix().numpy() for n in chain.frame_names], axis=-3)
         np.testing.assert_allclose(jaxdmp.forward_kinematics(chain, q), expected, atol=1e-6)
     with pytest.raises(ValueError, match="dof"):
-        jaxdmp.kinova_gen3(5)
+        jaxdmp.robots.kinova_gen3(5)
 
 
 def test_mixed_joints_match_numpy_reference_and_pytorch_kinematics():

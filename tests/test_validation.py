@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import jaxdmp
-from jaxdmp import _checks, sharding
+from jaxdmp import _checks, scenarios, sharding, tuning
 from jaxdmp.control import Gains
 from jaxdmp.dmp import DMPState
 from jaxdmp.geometry import NO_CONTACT, Capsule
@@ -30,7 +30,7 @@ DT = 0.01
 DMP = jaxdmp.dmp_params()
 DMP_S = jaxdmp.dmp_params(form="simplified")
 G = jaxdmp.gains()
-CHAIN = jaxdmp.kinova_gen3()
+CHAIN = jaxdmp.robots.kinova_gen3()
 ARM = jaxdmp.kinova_gen3_arm()
 Q = np.zeros((1, 7))
 CAP = jaxdmp.sphere(np.zeros(3), 0.1)
@@ -64,7 +64,7 @@ def _hand_scenario(**changes):
 def _nan_chain():
     origins = np.stack([np.eye(4), np.eye(4)])
     origins[1, 0, 3] = np.nan
-    return jaxdmp.Chain.create(["a", "b"], [-1, 0], ["fixed", "revolute"], origins,
+    return jaxdmp.kinematics.Chain.create(["a", "b"], [-1, 0], ["fixed", "revolute"], origins,
                                np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
 
 
@@ -81,7 +81,7 @@ ROWS = [
     ("sphere-radius-str", lambda: jaxdmp.sphere(np.zeros(3), "r"), T, "radius"),
     ("sphere-batches", lambda: jaxdmp.sphere(np.zeros((2, 3)), np.ones(3)), V,
      "center.*radius"),
-    ("as_capsule-type", lambda: jaxdmp.as_capsule("x"), T, "capsule"),
+    ("as_capsule-type", lambda: jaxdmp.geometry.as_capsule("x"), T, "capsule"),
     ("separation-y-type", lambda: jaxdmp.separation(CAP, "y"), T, "y"),
     ("separation-x-inf", lambda: jaxdmp.separation(Capsule(np.zeros(3), np.full(3, np.inf),
                                                            0.1), CAP), V, "x.b"),
@@ -94,7 +94,7 @@ ROWS = [
     ("separation-batches", lambda: jaxdmp.separation(
         jaxdmp.sphere(np.zeros((4, 3)), 0.1), jaxdmp.sphere(np.zeros((5, 3)), 0.1)), V,
      "x batch.*y batch"),
-    ("pairwise-no-set", lambda: jaxdmp.pairwise_separation(CAP, SET2), V, "x"),
+    ("pairwise-no-set", lambda: jaxdmp.geometry.pairwise_separation(CAP, SET2), V, "x"),
     ("nearest-mask-dtype", lambda: jaxdmp.nearest(SET2, SET2, np.ones((2, 2))), T, "mask"),
     ("nearest-mask-shape", lambda: jaxdmp.nearest(SET2, SET2, np.ones((3, 2), bool)), V,
      "mask"),
@@ -128,8 +128,8 @@ ROWS = [
     ("urdf-nan-origin", lambda: jaxdmp.load_urdf(NAN_URDF), V, "joint 'j1': origin"),
     ("urdf-tip-type", lambda: jaxdmp.load_urdf(urdf_text("gen3_7dof.urdf"), tip_link=3), T,
      "tip_link"),
-    ("gen3-dof", lambda: jaxdmp.kinova_gen3(5), V, "dof"),
-    ("gen3-dof-float", lambda: jaxdmp.kinova_gen3(7.0), T, "dof"),
+    ("gen3-dof", lambda: jaxdmp.robots.kinova_gen3(5), V, "dof"),
+    ("gen3-dof-float", lambda: jaxdmp.robots.kinova_gen3(7.0), T, "dof"),
     ("gen3-arm-camera", lambda: jaxdmp.kinova_gen3_arm(camera="yes"), T, "camera"),
     ("gen3-arm-base", lambda: jaxdmp.kinova_gen3_arm(base=np.eye(3)), V, "base"),
     ("arm-q-str", lambda: ARM.kinematics("q"), T, "q"),
@@ -190,15 +190,15 @@ ROWS = [
      V, "dt"),
     ("dmp_step-state", lambda: jaxdmp.dmp_step(DMP, (np.zeros(3),) * 3, np.ones(3),
                                                np.zeros(3), DT), T, "state"),
-    ("dmp_acceleration-goal", lambda: jaxdmp.dmp_acceleration(DMP, _state(), "g", np.zeros(3)),
+    ("dmp_acceleration-goal", lambda: jaxdmp.dmp.dmp_acceleration(DMP, _state(), "g", np.zeros(3)),
      T, "goal"),
-    ("dmp_acceleration-x0", lambda: jaxdmp.dmp_acceleration(DMP, _state(), np.ones(3), None),
+    ("dmp_acceleration-x0", lambda: jaxdmp.dmp.dmp_acceleration(DMP, _state(), np.ones(3), None),
      V, "x0"),
-    ("dmp_acceleration-coupling", lambda: jaxdmp.dmp_acceleration(
+    ("dmp_acceleration-coupling", lambda: jaxdmp.dmp.dmp_acceleration(
         DMP, _state(), np.ones(3), np.zeros(3), np.zeros(2)), V, "coupling"),
-    ("forcing-s-nan", lambda: jaxdmp.forcing(DMP, np.nan), V, "s"),
-    ("phase-tau", lambda: jaxdmp.phase(0.5, tau=0.0), V, "tau"),
-    ("phase-t-str", lambda: jaxdmp.phase("t"), T, "t"),
+    ("forcing-s-nan", lambda: jaxdmp.dmp.forcing(DMP, np.nan), V, "s"),
+    ("phase-tau", lambda: jaxdmp.dmp.phase(0.5, tau=0.0), V, "tau"),
+    ("phase-t-str", lambda: jaxdmp.dmp.phase("t"), T, "t"),
     ("imitate-dt-zero", lambda: jaxdmp.imitate(DEMO, 0.0), V, "dt"),
     ("imitate-dt-neg", lambda: jaxdmp.imitate(DEMO, -DT), V, "dt"),
     ("imitate-demo-short", lambda: jaxdmp.imitate(DEMO[:2], DT), V, "demo"),
@@ -307,95 +307,97 @@ ROWS = [
         goal=np.full((2, 3), np.nan)), 10, DT), V, "scenario.goal"),
     ("rollout-arm-q", lambda: jaxdmp.rollout(DMP, G, SC, 10, DT, arm=ARM), V, "q"),
     # ---------------------------------------------------------------- tuning
-    ("evaluate-dt-zero", lambda: jaxdmp.evaluate(G, DMP, SC, 10, 0.0), V, "dt"),
-    ("evaluate-dt-nan", lambda: jaxdmp.evaluate(G, DMP, SC, 10, np.nan), V, "dt"),
-    ("evaluate-dt-large", lambda: jaxdmp.evaluate(G, DMP, SC, 10, 1.0), V, "dt"),
-    ("evaluate-dt-neg", lambda: jaxdmp.evaluate(G, DMP, SC, 10, -DT), V, "dt"),
-    ("evaluate-steps-3", lambda: jaxdmp.evaluate(G, DMP, SC, 3, DT), V, "steps"),
-    ("evaluate-steps-0", lambda: jaxdmp.evaluate(G, DMP, SC, 0, DT), V, "steps"),
-    ("evaluate-gains", lambda: jaxdmp.evaluate("g", DMP, SC, 10, DT), T, "gains"),
-    ("evaluate-scenarios", lambda: jaxdmp.evaluate(G, DMP, "sc", 10, DT), T, "scenarios"),
-    ("evaluate-weights", lambda: jaxdmp.evaluate(G, DMP, SC, 10, DT, weights="w"), T,
+    ("evaluate-dt-zero", lambda: tuning.evaluate(DMP, G, SC, 10, 0.0), V, "dt"),
+    ("evaluate-dt-nan", lambda: tuning.evaluate(DMP, G, SC, 10, np.nan), V, "dt"),
+    ("evaluate-dt-large", lambda: tuning.evaluate(DMP, G, SC, 10, 1.0), V, "dt"),
+    ("evaluate-dt-neg", lambda: tuning.evaluate(DMP, G, SC, 10, -DT), V, "dt"),
+    ("evaluate-steps-3", lambda: tuning.evaluate(DMP, G, SC, 3, DT), V, "steps"),
+    ("evaluate-steps-0", lambda: tuning.evaluate(DMP, G, SC, 0, DT), V, "steps"),
+    ("evaluate-gains", lambda: tuning.evaluate(DMP, "g", SC, 10, DT), T, "gains"),
+    ("evaluate-old-order", lambda: tuning.evaluate(G, DMP, SC, 10, DT), T, "Gains first"),
+    ("rollout-arm-positional", lambda: jaxdmp.rollout(DMP, G, SC, 10, DT, ARM), T, "positional"),
+    ("evaluate-scenarios", lambda: tuning.evaluate(DMP, G, "sc", 10, DT), T, "scenarios"),
+    ("evaluate-weights", lambda: tuning.evaluate(DMP, G, SC, 10, DT, weights="w"), T,
      "weights"),
-    ("evaluate-weights-margin", lambda: jaxdmp.evaluate(
-        G, DMP, SC, 10, DT, weights=jaxdmp.LossWeights(margin=0.0)), V, "weights.margin"),
-    ("evaluate-family-float", lambda: jaxdmp.evaluate(G, DMP, SC, 10, DT,
+    ("evaluate-weights-margin", lambda: tuning.evaluate(
+        DMP, G, SC, 10, DT, weights=tuning.LossWeights(margin=0.0)), V, "weights.margin"),
+    ("evaluate-family-float", lambda: tuning.evaluate(DMP, G, SC, 10, DT,
                                                       family=np.zeros(2)), T, "family"),
-    ("evaluate-family-range", lambda: jaxdmp.evaluate(G, DMP, SC, 10, DT,
+    ("evaluate-family-range", lambda: tuning.evaluate(DMP, G, SC, 10, DT,
                                                       family=np.array([0, 3])), V, "family"),
-    ("tune-dt-zero", lambda: jaxdmp.tune(DMP, (SC, _info()), 10, 0.0, progress=False), V,
+    ("tune-dt-zero", lambda: tuning.tune(DMP, (SC, _info()), 10, 0.0, progress=False), V,
      "dt"),
-    ("tune-dt-nan", lambda: jaxdmp.tune(DMP, (SC, _info()), 10, np.nan, progress=False), V,
+    ("tune-dt-nan", lambda: tuning.tune(DMP, (SC, _info()), 10, np.nan, progress=False), V,
      "dt"),
-    ("tune-steps-0", lambda: jaxdmp.tune(DMP, (SC, _info()), 0, DT, progress=False), V,
+    ("tune-steps-0", lambda: tuning.tune(DMP, (SC, _info()), 0, DT, progress=False), V,
      "steps"),
-    ("tune-iterations", lambda: jaxdmp.tune(DMP, (SC, _info()), 10, DT, iterations=0,
+    ("tune-iterations", lambda: tuning.tune(DMP, (SC, _info()), 10, DT, iterations=0,
                                             progress=False), V, "iterations"),
-    ("tune-params", lambda: jaxdmp.tune(DMP, (SC, _info()), 10, DT, params=("nope",),
+    ("tune-params", lambda: tuning.tune(DMP, (SC, _info()), 10, DT, params=("nope",),
                                         progress=False), V, "params"),
-    ("tune-params-str", lambda: jaxdmp.tune(DMP, (SC, _info()), 10, DT, params="gamma",
+    ("tune-params-str", lambda: tuning.tune(DMP, (SC, _info()), 10, DT, params="gamma",
                                             progress=False), T, "params"),
-    ("tune-batch_size", lambda: jaxdmp.tune(DMP, (SC, _info()), 10, DT, batch_size=0,
+    ("tune-batch_size", lambda: tuning.tune(DMP, (SC, _info()), 10, DT, batch_size=0,
                                             progress=False), V, "batch_size"),
-    ("tune-n_families", lambda: jaxdmp.tune(DMP, (SC, _info()), 10, DT, n_families=1.5,
+    ("tune-n_families", lambda: tuning.tune(DMP, (SC, _info()), 10, DT, n_families=1.5,
                                             progress=False), T, "n_families"),
-    ("tune-scenarios", lambda: jaxdmp.tune(DMP, "pool", 10, DT, progress=False), T,
+    ("tune-scenarios", lambda: tuning.tune(DMP, "pool", 10, DT, progress=False), T,
      "scenarios"),
-    ("tune-window", lambda: jaxdmp.tune(DMP, SC, 10, DT, window=0, progress=False), V,
+    ("tune-window", lambda: tuning.tune(DMP, SC, 10, DT, window=0, progress=False), V,
      "window"),
-    ("tune-clip_norm", lambda: jaxdmp.tune(DMP, SC, 10, DT, clip_norm=-1.0, progress=False), V,
+    ("tune-clip_norm", lambda: tuning.tune(DMP, SC, 10, DT, clip_norm=-1.0, progress=False), V,
      "clip_norm"),
-    ("tune-patience-alone", lambda: jaxdmp.tune(DMP, SC, 10, DT, patience=3, progress=False),
+    ("tune-patience-alone", lambda: tuning.tune(DMP, SC, 10, DT, patience=3, progress=False),
      V, "patience"),
-    ("tune-held_out", lambda: jaxdmp.tune(DMP, SC, 10, DT, held_out="test", progress=False),
+    ("tune-held_out", lambda: tuning.tune(DMP, SC, 10, DT, held_out="test", progress=False),
      T, "held_out"),
-    ("tune-families-no-info", lambda: jaxdmp.tune(DMP, SC, 10, DT, n_families=2,
+    ("tune-families-no-info", lambda: tuning.tune(DMP, SC, 10, DT, n_families=2,
                                                   progress=False), V, "n_families"),
-    ("tune-sampler-dt", lambda: jaxdmp.tune(DMP, lambda key: None, 10, 0.0, progress=False), V,
+    ("tune-sampler-dt", lambda: tuning.tune(DMP, lambda key: None, 10, 0.0, progress=False), V,
      "dt"),
-    ("loss_terms-trajectory", lambda: jaxdmp.loss_terms("tr", SC, DT), T, "trajectory"),
+    ("loss_terms-trajectory", lambda: tuning.loss_terms("tr", SC, DT), T, "trajectory"),
     # ---------------------------------------------------------------- scenario generators
-    ("point_scenarios-batch-zero", lambda: jaxdmp.point_scenarios(0), V, "batch"),
-    ("point_scenarios-batch-float", lambda: jaxdmp.point_scenarios(2.0), T, "batch"),
-    ("point_scenarios-split", lambda: jaxdmp.point_scenarios(2, split="val"), V, "split"),
-    ("point_scenarios-family", lambda: jaxdmp.point_scenarios(2, family="x"), V, "family"),
-    ("point_scenarios-seed", lambda: jaxdmp.point_scenarios(2, seed=1.5), T, "seed"),
-    ("point_scenarios-length", lambda: jaxdmp.point_scenarios(2, length=(1.0, 0.5)), V,
+    ("point_scenarios-batch-zero", lambda: scenarios.point_scenarios(0), V, "batch"),
+    ("point_scenarios-batch-float", lambda: scenarios.point_scenarios(2.0), T, "batch"),
+    ("point_scenarios-split", lambda: scenarios.point_scenarios(2, split="val"), V, "split"),
+    ("point_scenarios-family", lambda: scenarios.point_scenarios(2, family="x"), V, "family"),
+    ("point_scenarios-seed", lambda: scenarios.point_scenarios(2, seed=1.5), T, "seed"),
+    ("point_scenarios-length", lambda: scenarios.point_scenarios(2, length=(1.0, 0.5)), V,
      "length"),
-    ("point_scenarios-box", lambda: jaxdmp.point_scenarios(2, box=np.nan), V, "box"),
-    ("point_scenarios-dtype", lambda: jaxdmp.point_scenarios(2, dtype=np.int32), T, "dtype"),
-    ("point_scenarios-spec", lambda: jaxdmp.point_scenarios(2, spec="s"), T, "spec"),
-    ("ObstacleSpec-capacity", lambda: jaxdmp.ObstacleSpec(capacity=0), V, "capacity"),
-    ("ObstacleSpec-capacity-float", lambda: jaxdmp.ObstacleSpec(capacity=2.0), T, "capacity"),
-    ("ObstacleSpec-on_line", lambda: jaxdmp.ObstacleSpec(on_line=2.0), V, "on_line"),
-    ("ObstacleSpec-radius", lambda: jaxdmp.ObstacleSpec(radius=(0.1, np.nan)), V, "radius"),
-    ("ObstacleSpec-tau", lambda: jaxdmp.ObstacleSpec(tau=0.0), V, "tau"),
-    ("arm_scenarios-n_arms", lambda: jaxdmp.arm_scenarios(ARM, 2, n_arms=3), V, "n_arms"),
-    ("arm_scenarios-q_nominal", lambda: jaxdmp.arm_scenarios(ARM, 2, q_nominal=(0.0,) * 6), V,
+    ("point_scenarios-box", lambda: scenarios.point_scenarios(2, box=np.nan), V, "box"),
+    ("point_scenarios-dtype", lambda: scenarios.point_scenarios(2, dtype=np.int32), T, "dtype"),
+    ("point_scenarios-spec", lambda: scenarios.point_scenarios(2, spec="s"), T, "spec"),
+    ("ObstacleSpec-capacity", lambda: scenarios.ObstacleSpec(capacity=0), V, "capacity"),
+    ("ObstacleSpec-capacity-float", lambda: scenarios.ObstacleSpec(capacity=2.0), T, "capacity"),
+    ("ObstacleSpec-on_line", lambda: scenarios.ObstacleSpec(on_line=2.0), V, "on_line"),
+    ("ObstacleSpec-radius", lambda: scenarios.ObstacleSpec(radius=(0.1, np.nan)), V, "radius"),
+    ("ObstacleSpec-tau", lambda: scenarios.ObstacleSpec(tau=0.0), V, "tau"),
+    ("arm_scenarios-n_arms", lambda: scenarios.arm_scenarios(ARM, 2, n_arms=3), V, "n_arms"),
+    ("arm_scenarios-q_nominal", lambda: scenarios.arm_scenarios(ARM, 2, q_nominal=(0.0,) * 6), V,
      "q_nominal"),
-    ("arm_scenarios-arm", lambda: jaxdmp.arm_scenarios("gen3", 2), T, "arm"),
-    ("arm_scenarios-link_obstacles", lambda: jaxdmp.arm_scenarios(ARM, 2, link_obstacles=-0.1),
+    ("arm_scenarios-arm", lambda: scenarios.arm_scenarios("gen3", 2), T, "arm"),
+    ("arm_scenarios-link_obstacles", lambda: scenarios.arm_scenarios(ARM, 2, link_obstacles=-0.1),
      V, "link_obstacles"),
-    ("split_key-split-type", lambda: jaxdmp.split_key(0, split=1), T, "split"),
+    ("split_key-split-type", lambda: scenarios.split_key(0, split=1), T, "split"),
     # ---------------------------------------------------------------- sharding
-    ("sharded_rollout-dt", lambda: jaxdmp.sharded_rollout(DMP, G, SC, 10, 0.0), V, "dt"),
-    ("sharded_rollout-steps", lambda: jaxdmp.sharded_rollout(DMP, G, SC, 0, DT), V, "steps"),
-    ("sharded_rollout-config", lambda: jaxdmp.sharded_rollout(DMP, G, SC, 10, DT, config=1), T,
+    ("sharded_rollout-dt", lambda: sharding.sharded_rollout(DMP, G, SC, 10, 0.0), V, "dt"),
+    ("sharded_rollout-steps", lambda: sharding.sharded_rollout(DMP, G, SC, 0, DT), V, "steps"),
+    ("sharded_rollout-config", lambda: sharding.sharded_rollout(DMP, G, SC, 10, DT, config=1), T,
      "config"),
-    ("shard_scenarios-batch_size", lambda: jaxdmp.shard_scenarios(SC, batch_size=0), V,
+    ("shard_scenarios-batch_size", lambda: sharding.shard_scenarios(SC, batch_size=0), V,
      "batch_size"),
-    ("shard_scenarios-axis", lambda: jaxdmp.shard_scenarios(SC, axis=2), V, "axis"),
-    ("initialize_distributed-num", lambda: jaxdmp.initialize_distributed("h:1", 0, 0), V,
+    ("shard_scenarios-axis", lambda: sharding.shard_scenarios(SC, axis=2), V, "axis"),
+    ("initialize_distributed-num", lambda: sharding.initialize_distributed("h:1", 0, 0), V,
      "num_processes"),
-    ("initialize_distributed-id", lambda: jaxdmp.initialize_distributed("h:1", 2, 1.0), T,
+    ("initialize_distributed-id", lambda: sharding.initialize_distributed("h:1", 2, 1.0), T,
      "process_id"),
-    ("initialize_distributed-address", lambda: jaxdmp.initialize_distributed(None, 1, 0), T,
+    ("initialize_distributed-address", lambda: sharding.initialize_distributed(None, 1, 0), T,
      "coordinator_address"),
 ]
 
 
 def _info():
-    return jaxdmp.ScenarioInfo(np.zeros(2, np.int32), np.ones(2), np.ones(2, np.int32))
+    return scenarios.ScenarioInfo(np.zeros(2, np.int32), np.ones(2), np.ones(2, np.int32))
 
 
 @pytest.mark.parametrize("call, error, name", [pytest.param(c, e, n, id=i)
@@ -452,7 +454,7 @@ def test_scalar_and_int_helpers_accept_0d_arrays_and_refuse_the_rest():
 def _brute_force_self_clearance(arm, q):
     """Minimum over the arm's self pairs of the exact capsule separations (geometry kernel,
     pair by pair): the no-obstacle clearance of one arm."""
-    caps = jaxdmp.capsules(arm, q)
+    caps = jaxdmp.arm.capsules(arm, q)
     return min(float(jaxdmp.separation(caps[..., i], caps[..., j]).distance[0])
                for i, j in arm.self_pairs)
 
@@ -463,7 +465,7 @@ def test_empty_obstacle_sets_mean_no_contact():
     near = jaxdmp.nearest(x, empty)
     np.testing.assert_array_equal(near.separation.distance, [NO_CONTACT, NO_CONTACT])
     np.testing.assert_array_equal(near.valid, [False, False])
-    assert jaxdmp.pairwise_separation(x, empty).distance.shape == (2, 0)
+    assert jaxdmp.geometry.pairwise_separation(x, empty).distance.shape == (2, 0)
 
     obs0 = jaxdmp.obstacles(empty)
     assert obs0.capacity == 0
@@ -485,7 +487,7 @@ def test_monitor_grows_from_capacity_zero():
     centre = np.array([0.45, 0.05, 0.35])
     h = mon.add_sphere(centre, 0.04)
     assert h == 0 and mon.capacity == 1
-    caps = jaxdmp.capsules(ARM, q[None])
+    caps = jaxdmp.arm.capsules(ARM, q[None])
     ref = [float(jaxdmp.separation(caps[0, k], jaxdmp.sphere(centre, 0.04)).distance)
            for k in range(ARM.n_links)]
     np.testing.assert_allclose(mon.distance_to_objects()[0], ref, atol=1e-9)
@@ -517,7 +519,7 @@ def test_point_rollout_with_no_obstacles_is_the_plain_dmp(empty_world):
     ref = _spring_damper(x0, goal, float(DMP_S.K), float(DMP_S.D), DT, 40)
     np.testing.assert_allclose(tr.x, ref, rtol=0, atol=1e-12)
     # evaluate and tune on an empty world: finite losses, no collision.
-    ev = jaxdmp.evaluate(G, DMP_S, (_batch(sc), None), 8, DT)
+    ev = tuning.evaluate(DMP_S, G, (_batch(sc), None), 8, DT)
     assert np.isfinite(ev.loss) and ev.collision_rate == 0.0
 
 
@@ -623,7 +625,7 @@ def test_far_spheres_give_a_finite_distance_and_the_right_normal():
     far = 1e20
     x = jaxdmp.Capsule(f32([[0.0, 0.0, 0.0]]), f32([[far, 0.0, 0.0]]), f32([1.0]))
     y = jaxdmp.sphere(f32([[0.5 * far, 2 * far, 0.0]]), f32([0.0]))
-    sep = jaxdmp.pairwise_separation(x, y)
+    sep = jaxdmp.geometry.pairwise_separation(x, y)
     np.testing.assert_allclose(sep.distance[0, 0], 2 * far - 1.0, rtol=1e-6)
     np.testing.assert_allclose(sep.normal[0, 0], [0.0, 1.0, 0.0], atol=1e-6)
 

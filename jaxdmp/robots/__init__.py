@@ -84,7 +84,7 @@ _GEN3_6DOF = (
 )
 
 # Self-collision link pairs (indices into the capsule tables), found with
-# jaxdmp.derive_self_pairs(arm, n_samples=20000, seed=0) and re-derived by tests/test_arm.py:
+# jaxdmp.arm.derive_self_pairs(arm, n_samples=20000, seed=0) and re-derived by tests/test_arm.py:
 # every non-adjacent pair, because with these capsules no non-adjacent pair overlaps at every
 # configuration within the limits (with or without the camera). Some pairs are never far
 # apart, though: base_link / half_arm_1_link (bicep_link on the 6-DOF arm) stay within 2.7 cm
