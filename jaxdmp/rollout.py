@@ -413,6 +413,35 @@ def check_scenario(sc: Scenario, arm, config=None) -> None:
             "scenario.obstacle_velocity", sc.obstacle_velocity))
         _checks.check_shape("scenario.obstacle_velocity", ov, (..., n_obs, 3))
     _checks.broadcast_named(*lead)
+    if arm is not None:
+        _check_arm_axes(np.shape(start), np.shape(goal), np.shape(sc.obstacles.mask)[:-1])
+
+
+def _check_arm_axes(start, goal, obstacles_batch) -> None:
+    """The scene batch and the arm axis, as the user meant them: start (..., A, dof) carries
+    the scenes' batch (...) and the arms A; the goal (..., A, k) must name the same A (a
+    (B, 3) goal beside a (B, 1, dof) start broadcast to B x B rollouts before), and the
+    obstacles may not add batch axes the start lacks (a (B, dof) start is one scene of B arms:
+    with obstacles batched (B,) it failed deep inside the step)."""
+    n_arms = start[-2]
+    if len(goal) >= 2 and goal[-2] not in (1, n_arms):  # (k,) and (..., 1, k) are shared
+        raise ValueError(
+            f"scenario.goal: expected (..., A, {goal[-1]}) with the start's A = {n_arms} arms "
+            f"(scenario.start {start}), got {goal}"
+            + (f"; for {goal[0]} scenes of one arm: start (B, 1, dof), goal (B, 1, "
+               f"{goal[-1]})" if len(goal) == 2 and n_arms == 1 else ""))
+    batch = start[:-2]
+    # (The goal and the base may add scenes: the step broadcasts them.)
+    for name, shape in [("scenario.obstacles", obstacles_batch)]:
+        full = _checks.broadcast_named(("scenario.start", batch), (name, shape))
+        if tuple(full) != tuple(batch):
+            raise ValueError(
+                f"{name} batch shape {tuple(shape)} adds scenes the start lacks: scenario.start "
+                f"{start} is (..., A, dof) with batch {tuple(batch)} and A = {n_arms} arms; for "
+                f"{tuple(full)} scenes of {n_arms} arm(s) give the start that batch "
+                f"(np.broadcast_to(start, {(*full, n_arms, start[-1])}))"
+                + (f", for {n_arms} scenes of one arm shape ({n_arms}, 1, {start[-1]})"
+                   if n_arms > 1 and not batch else ""))
 
 
 def without_empty_world(sc: Scenario) -> Scenario:

@@ -32,6 +32,13 @@ DMP_S = jaxdmp.dmp_params(form="simplified")
 G = jaxdmp.gains()
 CHAIN = jaxdmp.robots.kinova_gen3()
 ARM = jaxdmp.kinova_gen3_arm()
+
+
+def _obstacles(batch):
+    """One 5 cm sphere per scene of a (batch,) set, 2 m away."""
+    return jaxdmp.obstacles(jaxdmp.sphere(np.full((batch, 1, 3), 2.0), np.full((batch, 1), 0.05)))
+
+
 Q = np.zeros((1, 7))
 CAP = jaxdmp.sphere(np.zeros(3), 0.1)
 SET2 = jaxdmp.sphere(np.zeros((2, 3)), np.full(2, 0.1))
@@ -306,6 +313,14 @@ ROWS = [
     ("rollout-hand-goal-nan", lambda: jaxdmp.rollout(DMP, G, _hand_scenario(
         goal=np.full((2, 3), np.nan)), 10, DT), V, "scenario.goal"),
     ("rollout-arm-q", lambda: jaxdmp.rollout(DMP, G, SC, 10, DT, arm=ARM), V, "q"),
+    # A (B, 3) goal beside B scenes of one arm (B, 1, 7): before, B x B rollouts ran silently.
+    ("rollout-arm-goal-arms", lambda: jaxdmp.rollout(DMP, G, jaxdmp.scenario(
+        np.zeros((3, 1, 7)), np.ones((3, 3)), _obstacles(3)), 10, DT, arm=ARM), V,
+     r"scenario.goal: expected \(\.\.\., A, 3\) with the start's A = 1"),
+    # A (B, 7) start is one scene of B arms: obstacles batched (B,) failed inside the step.
+    ("rollout-arm-start-batch", lambda: jaxdmp.rollout(DMP, G, jaxdmp.scenario(
+        np.zeros((3, 7)), np.ones((3, 3)), _obstacles(3)), 10, DT, arm=ARM), V,
+     r"scenario.obstacles batch shape \(3,\) adds scenes the start lacks"),
     # ---------------------------------------------------------------- tuning
     ("evaluate-dt-zero", lambda: tuning.evaluate(DMP, G, SC, 10, 0.0), V, "dt"),
     ("evaluate-dt-nan", lambda: tuning.evaluate(DMP, G, SC, 10, np.nan), V, "dt"),
