@@ -5,6 +5,9 @@ distance |P(s) - Q(t)|^2 is a convex quadratic on the square [0, 1]^2, so its mi
 the interior critical point (when it exists and lies in the square) or lies on an edge, where
 it is the projection of one segment's endpoint onto the other segment. The minimum over these
 five candidates is therefore exact.
+
+Kinova Gen3 forward kinematics: the product of the joint transforms of the 7-DOF joint table
+in /work/shared/reference/kinova_gen3.md (URDF conventions), written from that table alone.
 """
 
 from __future__ import annotations
@@ -78,3 +81,59 @@ def dense_segment_distance(a1, b1, a2, b2, n=401):
         i, j = np.unravel_index(np.argmin(D), D.shape)
         si, tj, h = ss[i], tt[j], h / 4
     return float(np.min(D))
+
+
+# ------------------------------------------------------------------ Kinova Gen3 (7 DOF)
+
+# kinova_gen3.md, 7-DOF joint table, base_link -> end_effector_link: xyz (m), roll (rad; pitch
+# and yaw are 0 on every row), joint type. Every movable joint turns about its local z axis.
+GEN3_TABLE = (
+    ((0, 0, 0.15643), 3.1416, "continuous"),
+    ((0, 0.005375, -0.12838), 1.5708, "revolute"),
+    ((0, -0.21038, -0.006375), -1.5708, "continuous"),
+    ((0, 0.006375, -0.21038), 1.5708, "revolute"),
+    ((0, -0.20843, -0.006375), -1.5708, "continuous"),
+    ((0, 0.00017505, -0.10593), 1.5708, "revolute"),
+    ((0, -0.10593, -0.00017505), -1.5708, "continuous"),
+    ((0, 0, -0.061525), 3.14159265358979, "fixed"),
+)
+# Indices into q of the continuous joints (joints 1, 3, 5, 7).
+GEN3_CONTINUOUS = tuple(i for i, (_, _, kind) in enumerate(GEN3_TABLE[:-1])
+                        if kind == "continuous")
+
+
+def rx(a):
+    """4x4 rotation about x by `a` rad."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def rz(a):
+    """4x4 rotation about z by `a` rad."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def trans(xyz):
+    """4x4 translation by `xyz` (m)."""
+    t = np.eye(4)
+    t[:3, 3] = xyz
+    return t
+
+
+def gen3_fk(q):
+    """World <- frame poses of the 9 Gen3 frames (base_link first): q (..., 7) rad ->
+    (..., 9, 4, 4), float64, one configuration at a time straight from the table."""
+    q = np.asarray(q, np.float64)
+    flat = q.reshape(-1, 7)
+    out = np.empty((len(flat), 9, 4, 4))
+    for k, qk in enumerate(flat):
+        t, i = np.eye(4), 0
+        out[k, 0] = t
+        for f, (xyz, roll, kind) in enumerate(GEN3_TABLE, start=1):
+            t = t @ trans(xyz) @ rx(roll)
+            if kind != "fixed":
+                t = t @ rz(qk[i])
+                i += 1
+            out[k, f] = t
+    return out.reshape(*q.shape[:-1], 9, 4, 4)

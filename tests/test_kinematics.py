@@ -12,6 +12,7 @@ from jax.test_util import check_grads
 import jaxdmp
 from jaxdmp import kinematics as kin
 from jaxdmp.robots import urdf_text
+from tests.oracles import gen3_fk, rx, rz, trans
 
 torch = pytest.importorskip("torch")
 pk = pytest.importorskip("pytorch_kinematics")
@@ -19,47 +20,6 @@ pk = pytest.importorskip("pytorch_kinematics")
 FRAMES = ("base_link", "shoulder_link", "half_arm_1_link", "half_arm_2_link", "forearm_link",
           "spherical_wrist_1_link", "spherical_wrist_2_link", "bracelet_link",
           "end_effector_link")
-
-# kinova_gen3.md, 7-DOF table: xyz, rpy (roll only), movable.
-TABLE = (
-    ((0, 0, 0.15643), 3.1416, True),
-    ((0, 0.005375, -0.12838), 1.5708, True),
-    ((0, -0.21038, -0.006375), -1.5708, True),
-    ((0, 0.006375, -0.21038), 1.5708, True),
-    ((0, -0.20843, -0.006375), -1.5708, True),
-    ((0, 0.00017505, -0.10593), 1.5708, True),
-    ((0, -0.10593, -0.00017505), -1.5708, True),
-    ((0, 0, -0.061525), 3.14159265358979, False),
-)
-
-
-def rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
-
-
-def rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-
-
-def trans(xyz):
-    t = np.eye(4)
-    t[:3, 3] = xyz
-    return t
-
-
-def table_fk(q):
-    """Numpy reference: (9, 4, 4) poses of one configuration, straight from the table."""
-    poses, t, i = [np.eye(4)], np.eye(4), 0
-    for xyz, roll, movable in TABLE:
-        t = t @ trans(xyz) @ rx(roll)
-        if movable:
-            t = t @ rz(q[i])
-            i += 1
-        poses.append(t)
-    return np.stack(poses)
-
 
 @pytest.fixture(scope="module")
 def chain():
@@ -107,7 +67,7 @@ def test_fk_matches_pytorch_kinematics_and_table(chain, pk_chain, fk64, n):
     assert ours.shape == (n, 9, 4, 4) and ours.dtype == np.float64
     # pytorch-kinematics keeps its origins in float32: agreement to ~2e-7.
     np.testing.assert_allclose(ours, pk_fk(pk_chain, q), atol=1e-6, rtol=0)
-    ref = np.stack([table_fk(qi) for qi in q[:5]])
+    ref = gen3_fk(q[:5])
     np.testing.assert_allclose(ours[:5], ref, atol=1e-12, rtol=0)
 
 
