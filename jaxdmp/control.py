@@ -596,8 +596,8 @@ def arm_step(arm, dmp: DMP, g: Gains, state: ArmState, goal, x0, obs: Obstacles,
             space (`config.space`) of the joints (dim dof).
         g: Gains, broadcastable to (...); they act on every arm of a scene.
         state: ArmState.
-        goal, x0: (..., A, 3) goal and DMP start of each end effector, m; in joint space
-            (..., A, dof), rad.
+        goal: (..., A, 3) goal of each end effector, m; in joint space (..., A, dof), rad.
+        x0: (..., A, 3) DMP start of each end effector, m; in joint space (..., A, dof), rad.
         obs: Obstacles (..., O).
         base: (..., A, 4, 4) base poses or None.
         dt: step, s.

@@ -53,9 +53,9 @@ class ControllerState(NamedTuple):
         v: (..., A, 3) the DMP's scaled velocity tau dx/dt after the last step, m; the next
             step uses it when no measured qd is given.
         goal: (..., A, 3) the goal the DMP followed in the last step (after the goal filter,
-            `ControlConfig.goal_filter`, which starts from it), m.
-        In joint space (`ControlConfig.space`) x0, v and goal are (..., A, dof): the joints
-        at reset, tau dq/dt and the joint goal, rad.
+            `ControlConfig.goal_filter`, which starts from it), m. In joint space
+            (`ControlConfig.space`) x0, v and goal are (..., A, dof): the joints at reset,
+            tau dq/dt and the joint goal, rad.
         t: (..., A) seconds since the goal was set (reset or `set_goal`): the goal moves as
             goal + t * goal_velocity.
         qdot: (..., A, dof) the last step's joint velocity command (0 at reset), rad/s: the
@@ -239,16 +239,20 @@ def controller_step(arm, dmp: DMP, gains: Gains, state: ControllerState, q, qd, 
     """One real-time control step from the measured joints (pure, jitted; see the module).
 
     Args:
-        arm: Arm-like model. dmp: the end-effector DMP (dim 3). gains: Gains.
+        arm: Arm-like model.
+        dmp: the end-effector DMP (dim 3).
+        gains: Gains.
         state: ControllerState (`controller_state` at the start).
         q: (..., A, dof) measured joint positions, rad (m prismatic): x = FK(q).
         qd: (..., A, dof) measured joint rates, rad/s: the DMP's v = tau J(q) qd; or None:
             the controller's own v (state.v).
-        goal: (..., A, 3) the goal when it was set, m; goal_velocity: (..., A, 3) its
-            velocity, m/s, or None (static goal): the DMP follows goal + state.t *
-            goal_velocity (through the goal filter, if configured).
-        obstacles: Obstacles (..., O). dt: step, s (traced: a new dt never recompiles).
-        config: ControlConfig (static). base: None or (..., A, 4, 4) base poses.
+        goal: (..., A, 3) the goal when it was set, m.
+        goal_velocity: (..., A, 3) the goal's velocity, m/s, or None (static goal): the DMP
+            follows goal + state.t * goal_velocity (through the goal filter, if configured).
+        obstacles: Obstacles (..., O).
+        dt: step, s (traced: a new dt never recompiles).
+        config: ControlConfig (static).
+        base: None or (..., A, 4, 4) base poses.
         monitor_config: MonitorConfig of the command's `distances` (static), None for none.
         obstacle_velocity: None (obstacles static), or (..., O, 3) each obstacle's
             translation velocity, m/s: the safety layer's dampers count it (an approaching
@@ -333,21 +337,30 @@ class Controller:
     lowest latency call `jaxdmp.synchronous_dispatch()` first (see there).
 
     Args:
-        arm, dmp, gains: the model, the end-effector DMP, the Gains (compile-time constants).
-        capacity: obstacle slots. config: ControlConfig. n_arms, bases: as `Monitor`.
-        box_capacity, superquadric_capacity: box and superquadric slots (`add_box`,
-            `add_superquadric`; 0: the block is added, with one recompile, by the first one).
+        arm: the model (a compile-time constant).
+        dmp: the end-effector DMP (a compile-time constant).
+        gains: the Gains (compile-time constants).
+        capacity: obstacle slots.
+        config: ControlConfig.
+        n_arms: as `Monitor`.
+        bases: as `Monitor`.
+        box_capacity: box slots (`add_box`; 0: the block is added, with one recompile, by
+            the first box).
+        superquadric_capacity: superquadric slots (`add_superquadric`; 0 as for boxes).
         monitor_config: what `Command.distances` holds (a MonitorConfig), None for nothing
             (a cheaper step).
         spheres: every obstacle is a sphere (`add_capsule` then refuses a != b): the link
             distances use the point-segment kernels (faster).
-        dt: default step, s, for `step`. dtype: float32 (default) or float64.
+        dt: default step, s, for `step`.
+        dtype: float32 (default) or float64.
 
     Example:
+        ```python
         ctl = Controller(jaxdmp.kinova_gen3_arm(), dmp, jaxdmp.gains(), dt=0.01)
         ctl.add_sphere([0.4, 0.0, 0.5], 0.05)
         ctl.reset(q0, goal)
         cmd = ctl.step(q_measured, qd_measured)   # cmd.q_target -> position servos
+        ```
     """
 
     def __init__(self, arm, dmp: DMP, gains: Gains, capacity: int = 64,

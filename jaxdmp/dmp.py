@@ -62,10 +62,15 @@ __all__ = [
 ]
 
 DMP_FORMS = ("hoffmann", "simplified")
+"""The DMP forms: Hoffmann et al. 2009, and the seed's simplified eq. 6."""
 K_DEFAULT = 156.25  # movement_primitives' alpha_y * beta_y = 25 * 6.25; 2 sqrt(K) = 25
+"""Default spring constant K (movement_primitives' 25 * 6.25; critical D = 25)."""
 ALPHA_DEFAULT = math.log(100.0)  # s(tau) = 0.01
+"""Default canonical decay alpha = ln(100): the phase is 1 % at t = tau."""
 OVERLAP_DEFAULT = 0.5  # psi_i(c_{i+1}) = 1/2
+"""Default overlap: a basis function's value at its neighbour's centre."""
 N_BASIS_DEFAULT = 20
+"""Default number of basis functions of the forcing term."""
 
 
 @jax.tree_util.register_dataclass
@@ -333,7 +338,8 @@ def dmp_params(dim: int = 3, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None
         n_basis: number of basis functions, >= 2.
         K: spring constant >= 0 (scalar, (dim,), or per scene broadcastable to (..., dim)).
         D: damping >= 0; None for critical damping 2 sqrt(K).
-        alpha: canonical decay >= 0; tau: temporal scale, seconds, > 0.
+        alpha: canonical decay >= 0.
+        tau: temporal scale, seconds, > 0.
         form: "hoffmann" or "simplified".
         weights: (..., dim, n_basis) forcing weights, metres; None for zeros.
         overlap: in (0, 1), value of psi_i at the neighbouring centre.
@@ -451,8 +457,10 @@ def dmp_rollout(dmp: DMP, x0, goal, dt, steps: int, *, v0=None, s0=None, x_start
         goal: fixed goal (..., dim), or a goal trajectory (steps, ..., dim), goal[k] acting
             during step k (real-time goal adaptation). A goal with one more dimension than
             x0 is a trajectory (broadcast x0 to the batch shape to disambiguate).
-        dt: step, seconds, > 0. steps: number of steps (static).
-        v0: (..., dim) initial scaled velocity; default 0. s0: (...) initial phase; default 1.
+        dt: step, seconds, > 0.
+        steps: number of steps (static).
+        v0: (..., dim) initial scaled velocity; default 0.
+        s0: (...) initial phase; default 1.
         x_start: (..., dim) the hoffmann form's start x0 when the rollout resumes a motion
             from a later state (x0, v0, s0); default x0.
         coupling_fn: optional static callable (x, v) -> p (..., dim) evaluated every step
@@ -509,10 +517,14 @@ def imitate(demo, dt, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None,
         demo: (..., T, dim) positions sampled every dt seconds, T >= 3 (leading dims: a batch
             of demonstrations, learned independently).
         dt: sample spacing, seconds, > 0.
-        n_basis, K, D (None: critical), alpha, overlap: as in `dmp_params` (K, D scalar or
-            (dim,)).
+        n_basis: as in `dmp_params`.
+        K: as in `dmp_params` (scalar or (dim,)).
+        D: as in `dmp_params` (scalar or (dim,); None: critical).
+        alpha: as in `dmp_params`.
+        overlap: as in `dmp_params`.
         form: must be "hoffmann" (the simplified form has no forcing term to learn).
-        method: "lwr" or "least_squares". regularization: >= 0, least squares only.
+        method: "lwr" or "least_squares".
+        regularization: >= 0, least squares only.
 
     Returns:
         DMP with tau = (T - 1) dt; reproduce with `dmp_rollout(dmp, x0, goal, dt, T - 1)` for

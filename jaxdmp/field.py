@@ -49,8 +49,11 @@ __all__ = [
 # Published defaults: gamma = 1000, beta = 20 / pi in a widely used Python DMP library
 # (movement_primitives' CouplingTermObstacleAvoidance2D/3D); the seed used gamma = 35 (Fig. 4).
 GAMMA_PYDMP = 1000.0
+"""Steering gain gamma of movement_primitives' obstacle coupling term (its default)."""
 BETA_PYDMP = 20.0 / math.pi
+"""Steering angle decay beta, 1/rad, of movement_primitives' coupling term (20 / pi)."""
 GAMMA_SEED = 35.0
+"""Steering gain gamma of the seed paper (its Fig. 4)."""
 
 
 # asin(t) / t on t in [0, sin(pi / 4)] as a polynomial in t^2 (Chebyshev fit, |asin error|

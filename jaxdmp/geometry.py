@@ -44,6 +44,7 @@ __all__ = [
 # Distance returned for entries that have no valid partner (every candidate masked out):
 # finite, so soft minima and penalties downstream stay finite, and far beyond any workspace.
 NO_CONTACT = 1.0e6
+"""Distance, metres, of an entry with no valid partner (every candidate masked out)."""
 
 
 @jax.tree_util.register_dataclass
@@ -697,7 +698,8 @@ def separation(x: Capsule, y: Capsule) -> Separation:
     """Signed separation of capsules `x` and `y`, broadcasting over leading dimensions.
 
     Args:
-        x, y: Capsules with broadcastable batch shapes (spheres are zero-length capsules).
+        x: Capsule (spheres are zero-length capsules).
+        y: Capsule with a batch shape broadcastable with x's.
 
     Returns:
         Separation with batch shape broadcast(x.batch_shape, y.batch_shape): `distance` (...)

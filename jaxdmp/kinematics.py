@@ -45,6 +45,7 @@ __all__ = [
 ]
 
 JOINT_TYPES = ("fixed", "revolute", "continuous", "prismatic")
+"""The URDF joint types a Chain supports."""
 _ROTARY = ("revolute", "continuous")
 
 
@@ -135,8 +136,9 @@ class Chain:
             origins: (F, 4, 4) parent -> frame transforms at q = 0.
             axes: (F, 3) joint axes in the frame (normalised here; ignored for fixed frames).
             joint_names: dof names of the movable joints in frame order (default: frame names).
-            lower, upper: (dof,) limits; NaN or +-inf means unlimited. Continuous joints are
-                always unlimited. Default: unlimited.
+            lower: (dof,) lower position limits; NaN or -inf means unlimited. Continuous
+                joints are always unlimited. Default: unlimited.
+            upper: (dof,) upper position limits, as `lower`.
             velocity: (dof,) velocity limits (default inf).
         """
         frame_names = tuple(str(n) for n in frame_names)

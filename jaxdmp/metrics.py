@@ -145,8 +145,10 @@ def link_clearance(arm, tr: Trajectory, scenario, dt: float) -> LinkClearance:
     (every link against every obstacle; the other arms and self pairs are not obstacles here).
 
     Args:
-        arm: the rollout's Arm. tr: its Trajectory (T, ..., A, dof joints).
-        scenario: the Scenario it ran. dt: its step, s.
+        arm: the rollout's Arm.
+        tr: its Trajectory (T, ..., A, dof joints).
+        scenario: the Scenario it ran.
+        dt: its step, s.
     """
     tr = _check(tr)
     if tr.q is None:

@@ -125,7 +125,9 @@ def obstacles(capsules: Capsule | None = None, mask=None, capacity: int | None =
         box_mask: optional bool (..., B) (default: all present).
         box_capacity: optional int >= B: the box axis is padded to it.
         superquadrics: optional Superquadric (..., S) (`jaxdmp.superquadrics.superquadric`,
-            `ellipsoid`); superquadric_mask, superquadric_capacity: as for the boxes.
+            `ellipsoid`).
+        superquadric_mask: optional bool (..., S) (default: all present).
+        superquadric_capacity: optional int >= S: the superquadric axis is padded to it.
     """
     given = dict(boxes=(boxes, box_mask, box_capacity),
                  superquadrics=(superquadrics, superquadric_mask, superquadric_capacity))
@@ -565,11 +567,13 @@ class Monitor:
     the lowest latency, call `synchronous_dispatch()` at process start (see there).
 
     Example:
+        ```python
         mon = Monitor(jaxdmp.kinova_gen3_arm(), capacity=64)
         h = mon.add_sphere([0.4, 0.0, 0.5], 0.05)
         mon.update_pose(q)
         res = mon.query()          # MonitorResult for the current state
         d = mon.distance_to_objects()   # (A, L) signed distances, metres
+        ```
     """
 
     def __init__(self, arm, capacity: int = 64, n_arms: int = 1, bases=None,

@@ -197,7 +197,8 @@ def scene(arm, mjcf_path, obstacles=None, link_bodies: Mapping | Sequence | None
             where the model has them all, else the model's first `arm.dof` joints).
         gravity_compensation: `gravcomp` = 1 on the arm's bodies (for `closed_loop`).
         distmax: m, the range of the distance queries.
-        check_configurations: random configurations (plus q = 0) of the FK check; seed: theirs.
+        check_configurations: random configurations (plus q = 0) of the FK check.
+        seed: the seed of those random configurations.
     """
     spec = mujoco.MjSpec.from_file(str(mjcf_path))
     names = tuple(arm.link_names)
@@ -521,12 +522,15 @@ def closed_loop(sc: Scene, controller, steps: int, rate_hz: float, *, q0, goal,
     - False / "velocity": velocity servos of gain kv track `cmd.qdot`.
 
     Args:
-        sc: a Scene. controller: a `jaxdmp.Controller`, or anything with its `reset(q0, goal,
+        sc: a Scene.
+        controller: a `jaxdmp.Controller`, or anything with its `reset(q0, goal,
             goal_velocity)`, `step(q, qd, dt) -> Command` (`q_target`, `qdot`, `x`,
             `clearance`) and `add_sphere` / `add_capsule` / `move` / `remove`.
-        steps: control ticks. rate_hz: control rate, Hz.
-        q0: (dof,) start, rad (MuJoCo starts there at rest). goal: (3,) m; goal_velocity:
-            (3,) m/s or None.
+        steps: control ticks.
+        rate_hz: control rate, Hz.
+        q0: (dof,) start, rad (MuJoCo starts there at rest).
+        goal: (3,) m.
+        goal_velocity: (3,) m/s or None.
         measured_rates: pass MuJoCo's qd to the controller (False: q only).
         feedback: what the controller is fed: "measured" (MuJoCo's q, and qd per
             `measured_rates`), or "reference" (position servos only): the servos' reference

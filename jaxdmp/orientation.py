@@ -455,7 +455,8 @@ def orientation_rollout(dmp: DMP, q0, goal, dt, steps: int, *, omega0=None, s0=N
         q0: (..., 4) start orientation (w, x, y, z); also the hoffmann form's q0.
         goal: fixed goal (..., 4), or a goal trajectory (steps, ..., 4), goal[k] acting
             during step k. A goal with one more dimension than q0 is a trajectory.
-        dt: step, seconds, > 0. steps: number of steps (static).
+        dt: step, seconds, > 0.
+        steps: number of steps (static).
         omega0: (..., 3) initial scaled angular velocity tau * omega_world; default 0.
         s0: (...) initial phase; default 1.
         q_start: (..., 4) the hoffmann form's q0 when the rollout resumes a motion from a
@@ -510,9 +511,13 @@ def imitate_orientation(demo, dt, n_basis: int = _dmp.N_BASIS_DEFAULT, K=_dmp.K_
             (normalised here; signs may flip between samples). Leading dims: a batch of
             demonstrations, learned independently.
         dt: sample spacing, seconds, > 0.
-        n_basis, K, D (None: critical), alpha, overlap: as in `dmp_params` (K, D scalar or
-            (3,)).
-        method: "lwr" or "least_squares". regularization: >= 0, least squares only.
+        n_basis: as in `dmp_params`.
+        K: as in `dmp_params` (scalar or (3,)).
+        D: as in `dmp_params` (scalar or (3,); None: critical).
+        alpha: as in `dmp_params`.
+        overlap: as in `dmp_params`.
+        method: "lwr" or "least_squares".
+        regularization: >= 0, least squares only.
 
     Returns:
         DMP of dim 3 with tau = (T - 1) dt; reproduce with

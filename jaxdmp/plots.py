@@ -213,7 +213,8 @@ def plot_paths_3d(paths, obstacles=None, goal=None, start=None, *, obstacle_mask
         paths: dict name -> (T, 3) path, metres (or one (T, 3) array).
         obstacles: Capsule (O,) (spheres are zero-length capsules) or spheres as a tuple
             (centres (O, 3), radii (O,)); drawn as translucent surfaces.
-        goal, start: (3,) points, metres.
+        goal: (3,) point, metres.
+        start: (3,) point, metres.
         obstacle_mask: optional bool (O,); False obstacles are not drawn.
         arms: dict label -> Capsule (L,), drawn with `plot_arm_3d` (e.g. a second arm).
         views: (elevation, azimuth) pairs in degrees, one 3D axes each.
@@ -342,11 +343,15 @@ def plot_velocity_quiver(path, velocity, *, every: int | None = None, scale: flo
     """Velocity vectors along an end-effector path (seed Fig. 7 style).
 
     Args:
-        path: (T, 3) positions, metres; velocity: (T, 3), metres per second.
+        path: (T, 3) positions, metres.
+        velocity: (T, 3), metres per second.
         every: draw one arrow every `every` steps (default: about 25 arrows).
         scale: seconds; an arrow is velocity * scale metres long (default: the longest arrow
             is a tenth of the path's extent).
-        obstacles, goal, start, obstacle_mask: as in `plot_paths_3d`.
+        obstacles: as in `plot_paths_3d`.
+        goal: as in `plot_paths_3d`.
+        start: as in `plot_paths_3d`.
+        obstacle_mask: as in `plot_paths_3d`.
     Returns:
         The Figure.
     """
@@ -400,9 +405,11 @@ def plot_scaling(xs, ys: Mapping, xlabel: str, ylabel: str, *, loglog: bool = Tr
     """Benchmark scaling: one line per method over a swept size.
 
     Args:
-        xs: (N,) swept values (e.g. batch size); ys: dict name -> (N,) values (NaN: missing)
-            or name -> (x_i, y_i) for a series on its own x values.
-        xlabel, ylabel: labels with units, e.g. "batch size", "time per step [µs]".
+        xs: (N,) swept values (e.g. batch size).
+        ys: dict name -> (N,) values (NaN: missing) or name -> (x_i, y_i) for a series on its
+            own x values.
+        xlabel: label with units, e.g. "batch size".
+        ylabel: label with units, e.g. "time per step [µs]".
         reference_points: dict name -> (x, y) single point or (x (K,), y (K,)), drawn as
             markers (e.g. the seed's reported numbers).
     Returns:

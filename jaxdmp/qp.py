@@ -638,8 +638,10 @@ def solve_qp(P, c, G=None, h=None, lower=None, upper=None, *, iterations: int = 
     Args:
         P: (..., n, n) symmetric positive definite (symmetrised).
         c: (..., n).
-        G, h: (..., m, n) and (..., m), or both None (bounds only).
-        lower, upper: (..., n) bounds, +-inf or None for none; lower <= upper.
+        G: (..., m, n), or None (with h: bounds only).
+        h: (..., m), or None (with G).
+        lower: (..., n) lower bounds, -inf or None for none; lower <= upper.
+        upper: (..., n) upper bounds, +inf or None for none.
         iterations: interior-point iterations (static; 16 reach ~1e-10 in float64 on the
             tests' problems).
         penalty: the elastic relaxation's L1 weight (static), relative to the objective

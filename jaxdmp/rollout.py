@@ -438,7 +438,8 @@ def rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: float, a
             broadcast against the batch (per-scenario K, tau, weights...).
         gains: Gains (gamma, beta, ...), broadcast against the batch.
         scenario: Scenario; `start` is (..., A, dof) with an arm, (..., 3) without.
-        steps: number of control steps (static). dt: step, s.
+        steps: number of control steps (static).
+        dt: step, s.
         arm: an Arm-like model, or None for a free Cartesian point.
         config: ControlConfig (static).
         goal_traj: optional (steps, ..., [A,] 3) goal per step ((steps, ..., A, dof) in

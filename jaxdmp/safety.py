@@ -249,7 +249,8 @@ def safe_velocity(qdot_nominal, q, q_lower, q_upper, qd_max, gains: DamperGains,
     Args:
         qdot_nominal: (..., dof) nominal joint velocity, rad/s.
         q: (..., dof) joint positions, rad.
-        q_lower, q_upper: (..., dof) position limits, rad (used where `limited`).
+        q_lower: (..., dof) lower position limits, rad (used where `limited`).
+        q_upper: (..., dof) upper position limits, rad (used where `limited`).
         qd_max: (..., dof) velocity limits, rad/s (> 0, finite).
         gains: DamperGains, each broadcastable to (...).
         rows: (..., K, dof) d_dot = a . qdot rows (`distance_rows`), m/rad; or None.
@@ -258,7 +259,8 @@ def safe_velocity(qdot_nominal, q, q_lower, q_upper, qd_max, gains: DamperGains,
         jac: (..., 3, dof) end-effector Jacobian for the task metric, or None (joint space).
         limited: (..., dof) bool, joints with position limits (default all).
         joint_weight: w of the metric J^T J + w I (static float, > 0).
-        iterations, penalty: the QP solver's (`jaxdmp.qp.solve_qp`).
+        iterations: the QP solver's (`jaxdmp.qp.solve_qp`).
+        penalty: the QP solver's (`jaxdmp.qp.solve_qp`).
 
     Returns:
         (qdot (..., dof) rad/s, relaxed (...) bool: the dampers conflicted and were

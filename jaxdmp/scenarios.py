@@ -74,8 +74,10 @@ __all__ = [
 ]
 
 FAMILIES = ("static", "crossing", "moving_goal")
+"""The scenario families: static obstacles, obstacles crossing the path, a moving goal."""
 SPLITS = ("train", "test")
 GEN3_NOMINAL = (0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0)  # EE about (0.54, -0.02, 0.37) m
+"""(dof,) nominal Gen3 configuration of the arm scenarios, rad."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -332,6 +334,7 @@ def sample_point(key, batch: int, family: str = "static", spec: ObstacleSpec = O
 
 ARM_OBSTACLES = ObstacleSpec(radius=(0.02, 0.06), along=(0.35, 0.65), half_length=(0.05, 0.12),
                              speed=(0.05, 0.2), goal_speed=(0.02, 0.1), keep_clear=0.02)
+"""The obstacle distribution of the arm scenarios (`sample_arm`, `arm_scenarios`)."""
 
 
 def _translation(y, dtype, x=0.0):
@@ -362,8 +365,10 @@ def sample_arm(key, arm, batch: int, family: str = "static", spec: ObstacleSpec 
     """Traceable kernel: `batch` arm scenes (A = n_arms arms each) drawn from `key`.
 
     Args:
-        key: PRNG key. arm: an Arm (the Gen3 by default in `arm_scenarios`).
-        batch: number of scenes B. family: one of FAMILIES or "mixed".
+        key: PRNG key.
+        arm: an Arm (the Gen3 by default in `arm_scenarios`).
+        batch: number of scenes B.
+        family: one of FAMILIES or "mixed".
         spec: the obstacle field along the (first moving) end effector's straight path.
         n_arms: 1; 2 for a dual-arm scene (bases `separation` m apart along y); 4 for a
             4-arm cell (bases on the corners of a square of side `separation`).
@@ -372,9 +377,11 @@ def sample_arm(key, arm, batch: int, family: str = "static", spec: ObstacleSpec 
             two arms in contact).
         moving: several arms only: "one" (arm 0 moves, the others hold) or "both" (every
             arm moves; the obstacles lie on arm 0's or arm 1's path).
-        q_nominal: (dof,) nominal configuration, rad; q_spread: start noise, rad (uniform);
-        goal_spread: noise of the goal configuration (single arm), rad; sweep: (min, max)
-            turn of the first joint between start and goal configuration (either way), rad.
+        q_nominal: (dof,) nominal configuration, rad.
+        q_spread: start noise, rad (uniform).
+        goal_spread: noise of the goal configuration (single arm), rad.
+        sweep: (min, max) turn of the first joint between start and goal configuration
+            (either way), rad.
         link_obstacles: probability that an obstacle is put at a link instead of the path.
         reach: (min, max) sideways reach of a dual-arm goal, m.
 

@@ -114,7 +114,8 @@ def check_scenes(scenario: Scenario, arm=None, on_problem: str = "warn") -> Scen
     """Scenes that start in contact or whose goal cannot be reached (module docstring).
 
     Args:
-        scenario: Scenario with batch (B,). arm: None for free points, or the arm.
+        scenario: Scenario with batch (B,).
+        arm: None for free points, or the arm.
         on_problem: "warn" (a RuntimeWarning naming the scenes), "raise" (ValueError) or
             "ignore".
     """

@@ -62,6 +62,7 @@ __all__ = [
 ]
 
 SCENARIO_AXIS = "scenarios"
+"""Name of the mesh axis that the scenario batch is split over."""
 _DEFAULT_CONFIG = ControlConfig()
 
 # Per-scenario ("event") axes of each field: a leaf with more axes than these has batch axes.
@@ -361,10 +362,21 @@ def sharded_rollout(dmp: DMP, gains: Gains, scenario: Scenario, steps: int, dt: 
                     mesh: Mesh | None = None) -> Trajectory:
     """`jaxdmp.rollout.rollout` with the scenario batch split over the devices of `mesh`.
 
-    Args: as `rollout` (the scenario needs a leading batch axis B divisible by the number of
-        devices), plus mesh: a mesh with a "scenarios" axis (default: every device of every
-        process). Inputs may be host arrays, single-device arrays, or global arrays from
-        `shard_scenarios` / `assemble_scenarios` (then no data moves).
+    The arguments are `rollout`'s (the scenario needs a leading batch axis B divisible by the
+    number of devices), plus `mesh`. Inputs may be host arrays, single-device arrays, or
+    global arrays from `shard_scenarios` / `assemble_scenarios` (then no data moves).
+
+    Args:
+        dmp: as `rollout`.
+        gains: as `rollout`.
+        scenario: as `rollout`, with a leading batch axis B divisible by the device count.
+        steps: as `rollout`.
+        dt: as `rollout` (concrete: it is compiled into the program).
+        arm: as `rollout`.
+        config: as `rollout`.
+        goal_traj: as `rollout`.
+        obstacle_traj: as `rollout`.
+        mesh: a mesh with a "scenarios" axis (default: every device of every process).
 
     Returns:
         Trajectory, time-major (steps, B, ...), each array split along axis 1 over the mesh.

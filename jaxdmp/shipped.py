@@ -21,6 +21,7 @@ __all__ = ["GAIN_KEYS", "load_tuned_gains", "shipped_K", "shipped_dmp", "shipped
 # The keyword arguments of `jaxdmp.gains` a shipped file may set.
 GAIN_KEYS = ("gamma", "beta", "distance_decay", "repulsion", "margin", "xi", "d_safe",
              "d_influence")
+"""The keyword arguments of `jaxdmp.gains` that a shipped gains file may set."""
 
 
 def _data() -> tuple[dict, str]:

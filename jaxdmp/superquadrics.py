@@ -140,10 +140,15 @@ def superquadric(center, semi_axes, exponents, rotation=None) -> Superquadric:
     """A validated Superquadric; leading dimensions broadcast.
 
     Args:
-        center: (..., 3) m. semi_axes: (..., 3) m, > 0. exponents: (..., 2) Barr's (e1, e2),
-        each in (0, 2). rotation: (..., 3, 3) world-from-body (default: the world axes).
-    Raises TypeError for non-numeric input, ValueError for wrong shapes, non-finite values,
-    semi-axes <= 0, exponents outside (0, 2) or a rotation that is not one.
+        center: (..., 3) m.
+        semi_axes: (..., 3) m, > 0.
+        exponents: (..., 2) Barr's (e1, e2), each in (0, 2).
+        rotation: (..., 3, 3) world-from-body (default: the world axes).
+
+    Raises:
+        TypeError: non-numeric input.
+        ValueError: wrong shapes, non-finite values, semi-axes <= 0, exponents outside
+            (0, 2) or a rotation that is not one.
     """
     dtype = _checks.float_dtype(_checks.as_array("center", center),
                                 _checks.as_array("semi_axes", semi_axes),
@@ -219,7 +224,9 @@ def surface_mesh(semi_axes, exponents, m: int = 20):
     counter-clockwise seen from outside.
 
     Args:
-        semi_axes: (3,) m. exponents: (2,) Barr's (e1, e2). m: rings between the poles + 1.
+        semi_axes: (3,) m.
+        exponents: (2,) Barr's (e1, e2).
+        m: rings between the poles + 1.
     Returns:
         vertices (V, 3) float64, V = (m - 1) 2m + 2; triangles (F, 3) uint32 indices.
     """

@@ -70,6 +70,7 @@ __all__ = [
 
 TUNABLE = ("gamma", "beta", "distance_decay", "repulsion", "margin", "xi", "d_safe",
            "d_influence", "K", "D")
+"""The names `tune` can optimise: the Gains' fields and the DMP's K and D."""
 MIN_STEPS = 4  # the jerk term is a third difference of the positions
 PATH_FLOOR = 0.1  # m: the smallest straight distance the excess path length is relative to
 DECAY_START = 0.1  # 1/m: where a zero distance_decay starts its log (exp(-0.1 d) > 0.9, d < 1 m)
@@ -447,7 +448,8 @@ def tune(dmp: DMP, scenarios, steps: int, dt: float, *, iterations: int = 100, a
             ScenarioInfo) (e.g. `functools.partial(sample_point, batch=64, family="mixed")`),
             called with a fresh key of the *train* split each step
             (`split_key(seed, "train", "mixed")`).
-        steps, dt: rollout length (static) and step, s.
+        steps: rollout length (static).
+        dt: rollout step, s.
         iterations: optimisation steps (at most: see `patience`).
         arm: None for free points, or the arm of the scenarios.
         config: ControlConfig (static).

@@ -43,9 +43,13 @@ __all__ = [
 
 # Colours as 0xRRGGBB, one per group; arms cycle through ARM_COLORS.
 ARM_COLORS = (0xE67E22, 0x8E44AD, 0x16A085, 0xF1C40F)  # orange, purple, teal, yellow
+"""Arm colours, 0xRRGGBB; arms cycle through them."""
 OBSTACLE_COLOR = 0xC0392B  # red
+"""Obstacle colour, 0xRRGGBB."""
 GOAL_COLOR = 0x27AE60  # green
+"""Goal colour, 0xRRGGBB."""
 TRAIL_COLOR = 0x111111  # near black
+"""End-effector trail colour, 0xRRGGBB."""
 
 # Segments shorter than this (metres) are spheres: no cylinder, identity rotation.
 _TINY = 1e-12
@@ -115,7 +119,8 @@ def capsule_pose(a, b) -> np.ndarray:
     and the identity for zero-length segments (spheres).
 
     Args:
-        a, b: (..., 3) segment endpoints, metres.
+        a: (..., 3) first segment endpoints, metres.
+        b: (..., 3) second segment endpoints, metres.
     Returns:
         (..., 4, 4) float64 homogeneous transforms (world <- capsule frame).
     """
@@ -205,8 +210,12 @@ def draw_boxes(vis, boxes, path: str, color: int = 0x888888, *, opacity: float =
     """Draws oriented boxes (`jaxdmp.boxes.Box`, any batch shape) under `vis[path]/<i>`.
 
     Args:
-        vis: a `meshcat.Visualizer`. boxes: Box (...), metres. path: meshcat path.
-        color: 0xRRGGBB. opacity: in (0, 1]. mask: optional bool (...); False: not drawn.
+        vis: a `meshcat.Visualizer`.
+        boxes: Box (...), metres.
+        path: meshcat path.
+        color: 0xRRGGBB.
+        opacity: in (0, 1].
+        mask: optional bool (...); False: not drawn.
     Returns:
         The node names drawn, in flattened order.
     """
@@ -243,8 +252,12 @@ def draw_superquadrics(vis, sq, path: str, color: int = 0x888888, *, opacity: fl
     meshes under `vis[path]/<i>`.
 
     Args:
-        vis: a `meshcat.Visualizer`. sq: Superquadric (...), metres. path: meshcat path.
-        color: 0xRRGGBB. opacity: in (0, 1]. mask: optional bool (...); False: not drawn.
+        vis: a `meshcat.Visualizer`.
+        sq: Superquadric (...), metres.
+        path: meshcat path.
+        color: 0xRRGGBB.
+        opacity: in (0, 1].
+        mask: optional bool (...); False: not drawn.
     Returns:
         The node names drawn, in flattened order.
     """
@@ -296,10 +309,12 @@ def show_scene(vis, arm_capsules=None, obstacles=None, goal=None, trail=None, *,
         trail: (T, 3) path, or (A, T, 3) / a list of (T_i, 3), one per arm; drawn as lines.
         obstacle_mask: optional bool (O,); False obstacles are not drawn.
         path: meshcat path of the scene; with `clear` it is deleted first.
-        boxes, box_mask: optional Box (B,) obstacles (`Obstacles.boxes`) and their mask,
-            drawn under `<path>/boxes/<k>`.
-        superquadrics, superquadric_mask: optional Superquadric (S,) obstacles
-            (`Obstacles.superquadrics`) and their mask, drawn under `<path>/superquadrics/<k>`.
+        boxes: optional Box (B,) obstacles (`Obstacles.boxes`), drawn under
+            `<path>/boxes/<k>`.
+        box_mask: optional bool (B,) mask of `boxes`.
+        superquadrics: optional Superquadric (S,) obstacles (`Obstacles.superquadrics`),
+            drawn under `<path>/superquadrics/<k>`.
+        superquadric_mask: optional bool (S,) mask of `superquadrics`.
     """
     _meshcat()
     if clear:
@@ -372,7 +387,8 @@ def animate_rollout(vis, link_capsules, obstacles=None, goal=None, ee_trail=None
         ee_trail: (T, 3) end-effector path, or (T, A, 3) one per arm; drawn whole, as lines.
         fps: frames per second of playback (one rollout step per frame).
         obstacle_mask: optional bool (O,); False obstacles are not drawn.
-        play, repetitions: passed to `set_animation`.
+        play: passed to `set_animation`.
+        repetitions: passed to `set_animation`.
     """
     mc = _meshcat()
     la, lb, lr = as_capsule_np(link_capsules, "link_capsules")

@@ -101,11 +101,17 @@ __all__ = [
 # demo_one_obst.py: A = 10 with eta = 1; lambda = 10, beta = 2 with eta = 0.5), with one
 # eta = 1 for both potentials here.
 A_DEFAULT = 10.0
+"""Default static potential gain A (Ginesi et al.'s one-obstacle demo)."""
 ETA_DEFAULT = 1.0
+"""Default exponent eta of both potentials."""
 LAM_DEFAULT = 10.0
+"""Default dynamic potential gain lambda."""
 BETA_DEFAULT = 2.0
+"""Default dynamic potential exponent beta."""
 C_MIN = 1e-2
+"""Default floor of the isopotential C, in (0, 1]."""
 MAX_COUPLING = 1e4
+"""Default bound on the coupling term's norm (`coupling`, `rollout`)."""
 
 
 @jax.tree_util.register_dataclass
@@ -166,11 +172,16 @@ def n_ellipsoid(center, semi_axes, n=1.0, rotation=None) -> Superquadric:
     exponents e1 = e2 = 1/n; leading dimensions broadcast.
 
     Args:
-        center: (..., 3) m. semi_axes: (..., 3) m, > 0. n: (...) exponent, >= 1 (1: the
-        ellipsoid; large n: towards the box), finite. rotation: (..., 3, 3) world-from-body
-        (default: the world axes).
-    Raises TypeError for non-numeric input, ValueError for wrong shapes, non-finite values,
-    semi-axes <= 0, n < 1 or a rotation that is not one."""
+        center: (..., 3) m.
+        semi_axes: (..., 3) m, > 0.
+        n: (...) exponent, >= 1 (1: the ellipsoid; large n: towards the box), finite.
+        rotation: (..., 3, 3) world-from-body (default: the world axes).
+
+    Raises:
+        TypeError: non-numeric input.
+        ValueError: wrong shapes, non-finite values, semi-axes <= 0, n < 1 or a rotation
+            that is not one.
+    """
     n = _checks.as_array("n", n)
     dtype = _checks.float_dtype(_checks.as_array("center", center),
                                 _checks.as_array("semi_axes", semi_axes), n)
@@ -449,11 +460,18 @@ def isopotential(x, obstacle: Superquadric) -> jax.Array:
     surface, < 0 inside, -1 at the centre).
 
     Args:
-        x: (..., 3) points, m. obstacle: a Superquadric with e1 = e2 = 1/n, n >= 1
-            (`n_ellipsoid`); its batch shape broadcasts with x's.
-    Returns (...) C, of x's floating dtype; saturating at e^S_cap - 1 (~1e26 float32,
-    ~4e260 float64) for points so far that sum_j |u_j|^(2n) would overflow.
-    Raises TypeError / ValueError for bad input (see `potential`)."""
+        x: (..., 3) points, m.
+        obstacle: a Superquadric with e1 = e2 = 1/n, n >= 1 (`n_ellipsoid`); its batch
+            shape broadcasts with x's.
+
+    Returns:
+        (...) C, of x's floating dtype; saturating at e^S_cap - 1 (~1e26 float32, ~4e260
+        float64) for points so far that sum_j |u_j|^(2n) would overflow.
+
+    Raises:
+        TypeError: bad input types (see `potential`).
+        ValueError: bad shapes or values (see `potential`).
+    """
     if not isinstance(obstacle, Superquadric):
         raise TypeError(f"obstacle: expected a jaxdmp Superquadric (see jaxdmp.volumetric."
                         f"n_ellipsoid), got {type(obstacle).__name__}")
@@ -472,19 +490,26 @@ def potential(x, v, obstacles: Superquadric, mask, gains: VolumetricGains, *,
     C_f of C (c_min).
 
     Args:
-        x: (..., 3) points, m. v: (..., 3) their DMP velocities (tau dx/dt), m/s at tau = 1.
+        x: (..., 3) points, m.
+        v: (..., 3) their DMP velocities (tau dx/dt), m/s at tau = 1.
         obstacles: Superquadric of batch shape (..., O) (e1 = e2 = 1/n, n >= 1;
-            `n_ellipsoid`), padded to a capacity O. mask: bool (..., O), True where an
-            obstacle counts (None: all); masked entries are never read (any values).
+            `n_ellipsoid`), padded to a capacity O.
+        mask: bool (..., O), True where an obstacle counts (None: all); masked entries are
+            never read (any values).
         gains: VolumetricGains, each broadcastable to (..., O).
         c_min: the floor of C, in (0, 1] (default `C_MIN` = 1e-2).
-    Returns (...) U, in the units of tau v' times metres (A's units), of the floating dtype
-    of x, v and the obstacles (float32 stays float32); finite, with finite gradients in x,
-    v, the obstacles' fields and the gains.
-    Raises TypeError for non-numeric input, a non-Superquadric, non-VolumetricGains or a
-    non-bool mask; ValueError for wrong shapes, non-finite values, semi-axes <= 0, unequal
-    exponents or n < 1, a non-rotation, gains out of range (value checks skipped under
-    tracing)."""
+
+    Returns:
+        (...) U, in the units of tau v' times metres (A's units), of the floating dtype of
+        x, v and the obstacles (float32 stays float32); finite, with finite gradients in x,
+        v, the obstacles' fields and the gains.
+
+    Raises:
+        TypeError: non-numeric input, a non-Superquadric, non-VolumetricGains or a non-bool
+            mask.
+        ValueError: wrong shapes, non-finite values, semi-axes <= 0, unequal exponents or
+            n < 1, a non-rotation, gains out of range (value checks skipped under tracing).
+    """
     x, v, (c, r, a, e), mask, gains = _prepare(x, v, obstacles, mask, gains)
     c_min, _ = _bound(c_min, 1.0)
     return _potential_jit(x, v, c, r, a, e, mask, gains, jnp.asarray(c_min, x.dtype))
@@ -514,13 +539,22 @@ def rollout(dmp: DMP, x0, goal, obstacles: Superquadric, mask, gains: Volumetric
 
     Args:
         dmp: a 3-dimensional DMP (`jaxdmp.dmp_params`, `jaxdmp.imitate`), either form.
-        x0: (..., 3) start, m (also the hoffmann form's x0). goal: (..., 3) fixed goal, m.
-        obstacles, mask, gains, c_min, max_coupling: as in `coupling` (static obstacles).
-        steps: number of steps (static int >= 1). dt: step, s, > 0.
+        x0: (..., 3) start, m (also the hoffmann form's x0).
+        goal: (..., 3) fixed goal, m.
+        obstacles: as in `coupling` (static obstacles).
+        mask: as in `coupling`.
+        gains: as in `coupling`.
+        steps: number of steps (static int >= 1).
+        dt: step, s, > 0.
         v0: (..., 3) initial DMP velocity (default 0).
-    Returns a DMPState stacked over time, the states after each step: x, v (steps, ..., 3)
-    (positions, m, and DMP velocities tau dx/dt), s (steps, ...). Differentiable with respect
-    to the gains (and x0, goal, the obstacles, the DMP's arrays): finite gradients.
+        c_min: as in `coupling`.
+        max_coupling: as in `coupling`.
+
+    Returns:
+        A DMPState stacked over time, the states after each step: x, v (steps, ..., 3)
+        (positions, m, and DMP velocities tau dx/dt), s (steps, ...). Differentiable with
+        respect to the gains (and x0, goal, the obstacles, the DMP's arrays): finite
+        gradients.
     """
     steps = _checks.as_int("steps", steps, minimum=1)
     dtype = _checks.float_dtype(_checks.as_float_array("x0", x0),

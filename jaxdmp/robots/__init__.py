@@ -26,6 +26,7 @@ __all__ = [
 ]
 
 GEN3_URDFS = {7: "gen3_7dof.urdf", 6: "gen3_6dof.urdf"}
+"""dof -> the file name of the shipped Gen3 URDF."""
 
 
 def urdf_text(name: str) -> str:
@@ -68,6 +69,7 @@ _GEN3_7DOF = (
 # row encloses only the plain one (the vision module sticks out of it by up to 42.7 mm).
 # tests/test_gen3_meshes.py checks every mesh vertex against these capsules.
 GEN3_BRACELET_CAMERA = ((0.0, -0.0246, -0.0253), (0.0, -0.0246, -0.0644), 0.0621)
+"""Capsule (p1, p2, radius), metres, of the bracelet with Kinova's vision module."""
 
 # The 6-DOF arm has no published capsule table. Base, shoulder and bracelet are the same parts
 # in the same frames as on the 7-DOF arm and keep its capsules; the other links get the segment
@@ -100,4 +102,6 @@ _GEN3_6DOF_PAIRS = (
     (2, 6), (3, 5), (3, 6), (4, 6),
 )
 GEN3_CAPSULES = {7: _GEN3_7DOF, 6: _GEN3_6DOF}
+"""dof -> the Gen3's link capsules: (link name, p1, p2, radius), metres, link frames."""
 GEN3_SELF_PAIRS = {7: _GEN3_7DOF_PAIRS, 6: _GEN3_6DOF_PAIRS}
+"""dof -> the Gen3's self-collision pairs of link indices."""
