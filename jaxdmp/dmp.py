@@ -344,6 +344,14 @@ def dmp_params(dim: int = 3, n_basis: int = N_BASIS_DEFAULT, K=K_DEFAULT, D=None
         weights: (..., dim, n_basis) forcing weights, metres; None for zeros.
         overlap: in (0, 1), value of psi_i at the neighbouring centre.
         dtype: floating dtype of the arrays; None for JAX's default float.
+
+    Examples:
+        The defaults: K = 156.25, critically damped (D = 2 sqrt(K) = 25), no forcing.
+
+        >>> import jaxdmp
+        >>> dmp = jaxdmp.dmp_params(dim=2)
+        >>> float(dmp.K), float(dmp.D), dmp.weights.shape
+        (156.25, 25.0, (2, 20))
     """
     dim = _checks.as_int("dim", dim, minimum=1)
     n_basis = check_form(form, n_basis)
@@ -470,6 +478,21 @@ def dmp_rollout(dmp: DMP, x0, goal, dt, steps: int, *, v0=None, s0=None, x_start
     Returns:
         DMPState stacked over time, the states after each step: x, v (steps, ..., dim),
         s (steps, ...); the initial state is not included.
+
+    Examples:
+        A DMP without forcing from (0, 0) to (1, 2) m, 300 steps of 0.01 s (3 tau). At s = 1
+        the spring K (g - x0) and the start term -K (g - x0) s cancel, so the first step does
+        not move; by t = 3 tau (s = 1e-6) the critically damped spring has settled on the goal.
+
+        >>> import numpy as np, jaxdmp
+        >>> tr = jaxdmp.dmp_rollout(jaxdmp.dmp_params(dim=2), np.array([0.0, 0.0]),
+        ...                         np.array([1.0, 2.0]), 0.01, 300)
+        >>> tr.x.shape
+        (300, 2)
+        >>> tr.x[0].tolist()
+        [0.0, 0.0]
+        >>> [round(float(v), 3) for v in tr.x[-1]]
+        [1.0, 2.0]
     """
     steps = _checks.as_int("steps", steps, minimum=1)
     if coupling_fn is not None and not callable(coupling_fn):

@@ -136,7 +136,19 @@ class Nearest(NamedTuple):
 
 
 def sphere(center, radius) -> Capsule:
-    """A sphere as a zero-length capsule. `center` (..., 3), `radius` (...), metres."""
+    """A sphere as a zero-length capsule. `center` (..., 3), `radius` (...), metres.
+
+    Examples:
+        >>> import numpy as np, jaxdmp
+        >>> ball = jaxdmp.sphere([0.0, 0.0, 1.0], 0.5)
+        >>> ball.a.tolist() == ball.b.tolist(), float(ball.length), ball.batch_shape
+        (True, 0.0, ())
+
+        A batch of 4 spheres of one radius (`radius` broadcasts against `center`'s batch):
+
+        >>> jaxdmp.sphere(np.zeros((4, 3)), 0.1).batch_shape
+        (4,)
+    """
     center = _checks.as_array("center", center)
     _checks.check_last_axis("center", center, 3)
     radius = _checks.as_array("radius", radius)
@@ -705,6 +717,26 @@ def separation(x: Capsule, y: Capsule) -> Separation:
         Separation with batch shape broadcast(x.batch_shape, y.batch_shape): `distance` (...)
         (negative is penetration depth), witness points `point_x`, `point_y` (..., 3) on the two
         surfaces, and the unit `normal` (..., 3) from x towards y.
+
+    Examples:
+        Two spheres of radius 0.25 m whose centres are 1 m apart: 1 - 0.25 - 0.25 = 0.5 m
+        between their surfaces, the witnesses a radius in from each centre.
+
+        >>> import jaxdmp
+        >>> s = jaxdmp.separation(jaxdmp.sphere([0.0, 0.0, 0.0], 0.25),
+        ...                       jaxdmp.sphere([1.0, 0.0, 0.0], 0.25))
+        >>> float(s.distance)
+        0.5
+        >>> s.point_x.tolist(), s.point_y.tolist(), s.normal.tolist()
+        ([0.25, 0.0, 0.0], [0.75, 0.0, 0.0], [1.0, 0.0, 0.0])
+
+        A vertical capsule (the segment 0..1 m on z, radius 0.125 m) and a sphere of radius
+        0.25 m centred 0.5 m beside its middle: 0.5 - 0.125 - 0.25 = 0.125 m.
+
+        >>> link = jaxdmp.Capsule(a=[0.0, 0.0, 0.0], b=[0.0, 0.0, 1.0], radius=0.125)
+        >>> s = jaxdmp.separation(link, jaxdmp.sphere([0.5, 0.0, 0.5], 0.25))
+        >>> float(s.distance), s.point_x.tolist()
+        (0.125, [0.125, 0.0, 0.5])
     """
     x, y = as_capsule(x, "x"), as_capsule(y, "y")
     bx, by = capsule_batch_shape(x), capsule_batch_shape(y)

@@ -877,6 +877,21 @@ def forward_kinematics(chain: Chain, q, base=None, out=None) -> jax.Array:
     Returns:
         (..., F, 4, 4) homogeneous world <- frame transforms, frames in `chain.frame_names`
         order, in q's floating dtype (float32 stays float32).
+
+    Examples:
+        The Gen3 at q = 0 stands straight up: the hand's height is the sum of the URDF's
+        joint offsets along the arm, 0.15643 + 0.12838 + 2 x 0.21038 + 0.20843 + 2 x 0.10593
+        + 0.061525 = 1.187385 m, and its y the sum of the small side offsets, -0.02485 m. The
+        joint frames alternate rpy = +-pi/2 about x, so the hand's rotation is the identity.
+
+        >>> import numpy as np, jaxdmp
+        >>> poses = jaxdmp.forward_kinematics(jaxdmp.kinova_gen3_arm().chain, np.zeros(7))
+        >>> poses.shape                          # base_link ... end_effector_link
+        (9, 4, 4)
+        >>> [round(float(v), 3) for v in poses[-1, :3, 3]]
+        [0.0, -0.025, 1.187]
+        >>> bool(np.allclose(poses[-1, :3, :3], np.eye(3), atol=1e-4))
+        True
     """
     q, base, _ = prepare(chain, q, base)
     if out is None:

@@ -128,6 +128,15 @@ def obstacles(capsules: Capsule | None = None, mask=None, capacity: int | None =
             `ellipsoid`).
         superquadric_mask: optional bool (..., S) (default: all present).
         superquadric_capacity: optional int >= S: the superquadric axis is padded to it.
+
+    Examples:
+        Two spheres padded to 4 slots: the two padding slots are masked out, zero-size
+        spheres.
+
+        >>> import numpy as np, jaxdmp
+        >>> obs = jaxdmp.obstacles(jaxdmp.sphere(np.zeros((2, 3)), np.full(2, 0.25)), capacity=4)
+        >>> obs.mask.tolist(), obs.capsules.radius.tolist(), obs.spheres
+        ([True, True, False, False], [0.25, 0.25, 0.0, 0.0], True)
     """
     given = dict(boxes=(boxes, box_mask, box_capacity),
                  superquadrics=(superquadrics, superquadric_mask, superquadric_capacity))
