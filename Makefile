@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/demo
 
-.PHONY: demo test bench experiments experiments-quick lint setup clean browser
+.PHONY: demo test docs bench experiments experiments-quick lint setup clean browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,8 +32,13 @@ browser:
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null); \
 	  else echo "chromium missing: install Debian's chromium for the web-view test"; fi; }
 
+# The documentation site into out/site (API reference from the docstrings; warnings are errors).
+docs: $(VENV)/.stamp-all
+	$(BIN)/mkdocs build --strict -q -d out/site
+
 test: $(VENV)/.stamp-all browser
 	$(BIN)/ruff check jaxdmp tests benchmarks experiments
+	$(BIN)/mkdocs build --strict -q -d out/site
 	$(BIN)/python -m pytest -n 2 -m "not experiments" tests
 	JAXDMP_TEST_CODEGEN=default $(BIN)/python -m pytest -n 2 -m default_codegen tests
 	$(BIN)/python -m pytest -n 2 -m experiments tests
