@@ -10,6 +10,12 @@ theme:
   navigation_depth: 3
 nav:
   - Home: index.md
+  - Design notes:
+      - Tuning: tuning.md
+      - Joint-space DMPs: joint_space.md
+      - Orientation DMPs and pose tracking: orientation.md
+      - Shapes beyond capsules: shapes.md
+      - Performance on XLA:CPU: performance.md
   - API reference:
       - jaxdmp (top level): api/index.md
       - Geometry and kinematics:
