@@ -680,16 +680,28 @@ def _scaled_separation(x: Capsule, y: Capsule) -> Separation:
     so the results are the kernel's own wherever nothing overflows) that brings its largest
     coordinate or radius into [1, 2) before the kernel squares anything, and scaled back.
     Without it, float32 gaps beyond ~1e19 m overflowed |gap|^2 (distance inf, a fallback
-    normal)."""
-    parts = (*split(x.a), *split(x.b), x.radius, *split(y.a), *split(y.b), y.radius)
-    big = jnp.abs(parts[0])
-    for v in parts[1:]:
-        big = jnp.maximum(big, jnp.abs(v))
-    up, down = _power_of_two(jax.lax.stop_gradient(big))
-    scaled = lambda c: Capsule(c.a * down[..., None], c.b * down[..., None],  # noqa: E731
-                               c.radius * down)
-    d, px, py, n = separation_kernel(scaled(x), scaled(y))
-    return Separation(d * up, px * up[..., None], py * up[..., None], n)
+    normal).
+
+    Laid out for XLA:CPU (`benchmarks.geometry`, the all-pairs call over (1024, 7) x
+    (1024, 64) capsules: 150-200 ms before, ~20 ms): each capsule's largest magnitude is taken
+    on its own batch shape (not the pairs'), the pair's scale and the kernel's (s, t) and
+    normal are computed once (`materialize`), and so is every output component before the
+    (..., 3) stacks, which would otherwise re-run the whole kernel per stacked component."""
+    def largest(c):
+        parts = (*split(c.a), *split(c.b), c.radius)
+        big = jnp.abs(parts[0])
+        for v in parts[1:]:
+            big = jnp.maximum(big, jnp.abs(v))
+        return big
+
+    up, down = _power_of_two(jax.lax.stop_gradient(jnp.maximum(largest(x), largest(y))))
+    up, down = materialize(up), materialize(down)
+    scaled = lambda v: tuple(u * down for u in split(v))  # noqa: E731
+    d, px, py, n = separation_components(scaled(x.a), scaled(x.b), x.radius * down,
+                                         scaled(y.a), scaled(y.b), y.radius * down,
+                                         barriers=True)
+    out = lambda v, f: stack(tuple(materialize(u * f) for u in v))  # noqa: E731
+    return Separation(materialize(d * up), out(px, up), out(py, up), out(n, 1.0))
 
 
 _separation_jit = jax.jit(lambda x, y: _scaled_separation(*_prepare(x, y)))

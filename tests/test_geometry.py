@@ -412,8 +412,11 @@ def test_sphere_kernel_matches_capsule_kernel_at_corners():
 
 
 def test_sphere_kernel_gradients_match_finite_differences():
-    a1, b1, r1 = random_capsules(5)
-    c, _, rs = random_capsules(5)
+    # Its own seed: drawn from the shared RNG, the draws depended on which tests ran before it
+    # in the same worker, and one order put a pair at a kink of the nearest choice.
+    rng = np.random.default_rng(414)
+    a1, b1, r1 = random_capsules(5, rng)
+    c, _, rs = random_capsules(5, rng)
     kernel = nearest_kernel(True)
 
     def f(a1, b1, c):
