@@ -28,6 +28,7 @@ nav:
           - urdf: api/urdf.md
           - robots: api/robots.md
           - arm: api/arm.md
+          - world (obstacles): api/world.md
           - monitor: api/monitor.md
       - DMPs and control:
           - dmp: api/dmp.md
@@ -45,6 +46,7 @@ nav:
           - metrics: api/metrics.md
           - tuning: api/tuning.md
           - shipped: api/shipped.md
+          - seed (the paper's numbers): api/seed.md
           - sharding: api/sharding.md
       - Optional extras:
           - mujoco: api/mujoco.md

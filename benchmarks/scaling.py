@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from jaxdmp.cli import seed_loop_s
+from jaxdmp.seed import seed_loop_s
 
 Q0 = np.array([0.0, 0.5, 0.0, 1.5, 0.0, 0.8, 0.0], np.float32)
 OBSTACLES = (1, 4, 16, 64, 256, 1024, 4096)

@@ -22,10 +22,10 @@ Variants of one scene are timed interleaved, call by call (other processes load 
 and, in the process-settings section, also as a real-time loop runs: one call repeated;
 medians are reported, minima kept in the JSON.
 
-The seed's numbers are its Table I rows (one sphere; `jaxdmp.cli.SEED_TABLE_I_S`); its loop is
+The seed's numbers are its Table I rows (one sphere; `jaxdmp.seed.SEED_TABLE_I_S`); its loop is
 their sum, update pose + distance to obstacles + distance to own links (2.38 ms), and at 40
 spheres the distance to obstacles is 40 x its one-sphere row, the linear law the paper states
-(loop 12.5 ms; `jaxdmp.cli.seed_loop_s`). Each row names the figures it uses ("seed source").
+(loop 12.5 ms; `jaxdmp.seed.seed_loop_s`). Each row names the figures it uses ("seed source").
 The paper's text (4.7 ms, ~200 Hz; ~10 Hz at 40 obstacles) is quoted, not compared with.
 """
 
@@ -39,7 +39,7 @@ import time
 
 import numpy as np
 
-from jaxdmp.cli import SEED_TABLE_I_ROWS, SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
+from jaxdmp.seed import SEED_TABLE_I_ROWS, SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
 
 OPERATIONS = (*SEED_TABLE_I_S, "whole loop")  # the seed's five operations and their loop
 GOAL_S = 50e-6

@@ -18,7 +18,7 @@ quartiles and minima in the JSON.
 
 The seed's law: its Table I rows (C++, i5-7200U, one sphere) with the distance to obstacles
 linear in the count, as the paper states: t(n) = 0.12871 + n x 0.26022 + 1.99209 ms
-(`jaxdmp.cli.seed_loop_s`; 2.38 ms at 1, 12.5 ms at 40). Reported: the ratio seed / ours per
+(`jaxdmp.seed.seed_loop_s`; 2.38 ms at 1, 12.5 ms at 40). Reported: the ratio seed / ours per
 count, a least-squares line t = a + b n over the largest counts (ours per obstacle against the
 seed's 260 us), where ours is still launch-bound (within 1.5x of its 1-obstacle time), and
 the count where ours crosses 1 ms (interpolated between measured counts, or extrapolated on
@@ -37,7 +37,7 @@ import numpy as np
 
 import jaxdmp
 from experiments._common import figure, parse_args, report
-from jaxdmp.cli import SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
+from jaxdmp.seed import SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
 
 COUNTS = (1, 4, 16, 64, 256, 1024, 4096)
 QUICK_COUNTS = (1, 64, 1024)

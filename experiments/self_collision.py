@@ -44,7 +44,7 @@ import jaxdmp
 from experiments import _common as common
 from jaxdmp import plots
 from jaxdmp.control import ArmState, ControlConfig, arm_step
-from jaxdmp.monitor import Obstacles
+from jaxdmp.world import Obstacles
 
 GOAL = np.array([-0.14, -0.01, 0.36])  # m: close behind the arm, beside the upper arm
 HAND = (6, 7)  # spherical_wrist_2, bracelet

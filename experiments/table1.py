@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from experiments._common import figure, parse_args, report
-from jaxdmp.cli import SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
+from jaxdmp.seed import SEED_TABLE_I_S, SEED_TEXT, seed_loop_s
 
 HEADLINE = (("1 arm, 1 sphere", (*SEED_TABLE_I_S, "whole loop")),
             ("1 arm, 40 spheres", ("distance to obstacles", "whole loop")))

@@ -23,18 +23,18 @@ import numpy as np
 import optax
 
 import jaxdmp
-from jaxdmp import cli
+from jaxdmp import demo
 from jaxdmp import scenarios as S
 from jaxdmp import tuning as T
 from jaxdmp.control import ControlConfig
 
 HAND = dict(gamma=500.0, beta=4.0, distance_decay=0.0, repulsion=3.0, margin=0.15)
-STEPS, DT = 200, cli.DT
+STEPS, DT = 200, demo.DT
 
 
 def demo_sampler(batch: int):
     """key -> (Scenario, ScenarioInfo): perturbed demo worlds (traceable, fixed shapes)."""
-    q0, goal, caps, vel = cli.demo_world(STEPS)
+    q0, goal, caps, vel = demo.demo_world(STEPS)
     a, b, r = (jnp.asarray(v, jnp.float32) for v in (caps.a, caps.b, caps.radius))
     n_obs = r.shape[0]
     goal_end = jnp.asarray(goal[-1], jnp.float32)  # the sliding goal's end (tuning proxy)
@@ -62,12 +62,12 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="out/experiments/tune_demo")
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--steps", type=int, default=None, help="optimisation steps")
+    p.add_argument("--iterations", type=int, default=None, help="optimisation steps")
     p.add_argument("--batch", type=int, default=32, help="training scenes per step")
     p.add_argument("--lr", type=float, default=1e-2, help="Adam learning rate")
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    iterations = args.steps or (10 if args.quick else 150)
+    iterations = args.iterations or (10 if args.quick else 150)
     batch, test_n = (4, 8) if args.quick else (args.batch, 128)
 
     arm = jaxdmp.kinova_gen3_arm()

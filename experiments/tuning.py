@@ -70,8 +70,8 @@ def parse(argv=None) -> argparse.Namespace:
                                 description=__doc__.strip().splitlines()[0])
     p.add_argument("--out", default=os.path.join("out", "experiments", "tuning"),
                    help="output folder (default: %(default)s)")
-    p.add_argument("--steps", type=int, default=None,
-                   help="optimisation steps (default 200; 40 with --quick; arm 80 / 20)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="optimisation iterations (default 200; 40 with --quick; arm 80 / 20)")
     p.add_argument("--quick", action="store_true", help="fewer steps, smaller batches")
     p.add_argument("--arm", action="store_true", help="the Gen3 with whole-arm avoidance")
     p.add_argument("--family", default="static", choices=(*S.FAMILIES, "mixed"),
@@ -81,7 +81,7 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="seed of both splits")
     p.add_argument("--compare", action="store_true",
                    help="with --arm: tuned vs the grid of hand-set gains per family (safety "
-                        "layer; default steps 40, 8 with --quick)")
+                        "layer; default iterations 40, 8 with --quick)")
     p.add_argument("--families", nargs="+", default=list(S.FAMILIES), choices=S.FAMILIES,
                    help="--compare: the families to run (default: all)")
     p.add_argument("--test-scenes", type=int, default=None,
@@ -142,7 +142,7 @@ def setting(args):
     if args.arm:
         arm = jaxdmp.kinova_gen3_arm()
         cfg = dict(steps=150, dt=0.01, batch=8 if quick else 16, test=32 if quick else 128,
-                   iterations=args.steps or (20 if quick else 80),
+                   iterations=args.iterations or (20 if quick else 80),
                    params=("gamma", "beta", "repulsion", "margin"))
         sampler = functools.partial(S.sample_arm, arm=arm, batch=cfg["batch"],
                                     family=args.family)
@@ -150,7 +150,7 @@ def setting(args):
                                family=args.family)
         return arm, cfg, sampler, test
     cfg = dict(steps=300, dt=0.005, batch=32 if quick else 64, test=256 if quick else 1024,
-               iterations=args.steps or (40 if quick else 200),
+               iterations=args.iterations or (40 if quick else 200),
                params=("gamma", "beta", "distance_decay"))
     sampler = functools.partial(S.sample_point, batch=cfg["batch"], family=args.family)
     test = S.point_scenarios(cfg["test"], seed=args.seed, split="test", family=args.family)
@@ -346,7 +346,7 @@ def compare_setting(args) -> dict:
                 validation=args.validation_scenes or (8 if quick else 64),
                 starts=args.starts,
                 test=args.test_scenes or (16 if quick else 256),
-                iterations=args.steps or (8 if quick else 40), eval_every=2 if quick else 5,
+                iterations=args.iterations or (8 if quick else 40), eval_every=2 if quick else 5,
                 patience=4, lr=args.lr or 3e-2, goal_tolerance=GOAL_TOLERANCE)
 
 

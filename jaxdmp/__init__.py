@@ -34,12 +34,14 @@ from jaxdmp import robots as robots
 from jaxdmp import safety as safety
 from jaxdmp import scenarios as scenarios
 from jaxdmp import scene_report as scene_report
+from jaxdmp import seed as seed
 from jaxdmp import sharding as sharding
 from jaxdmp import shipped as shipped
 from jaxdmp import superquadrics as superquadrics
 from jaxdmp import tuning as tuning
 from jaxdmp import urdf as urdf
 from jaxdmp import volumetric as volumetric
+from jaxdmp import world as world
 from jaxdmp.arm import Arm, kinova_gen3_arm
 from jaxdmp.cache import enable_compilation_cache
 from jaxdmp.control import ControlConfig, Gains, gains
@@ -48,16 +50,10 @@ from jaxdmp.dmp import DMP, dmp_params, dmp_rollout, dmp_step, imitate
 from jaxdmp.field import steering_acceleration
 from jaxdmp.geometry import Capsule, nearest, separation, sphere
 from jaxdmp.kinematics import forward_kinematics, jacobian
-from jaxdmp.monitor import (
-    Monitor,
-    MonitorConfig,
-    Obstacles,
-    monitor,
-    obstacles,
-    synchronous_dispatch,
-)
+from jaxdmp.monitor import Monitor, MonitorConfig, monitor, synchronous_dispatch
 from jaxdmp.rollout import Scenario, Trajectory, rollout, scenario
 from jaxdmp.urdf import load_urdf
+from jaxdmp.world import Obstacles, obstacles
 
 __version__ = "0.2.0"
 
@@ -98,6 +94,7 @@ _NAMESPACES = (
     "robots",
     "safety",
     "scenarios",
+    "seed",
     "scene_report",
     "sharding",
     "shipped",
@@ -105,6 +102,7 @@ _NAMESPACES = (
     "tuning",
     "urdf",
     "volumetric",
+    "world",
 )
 _EXTRAS = {"mujoco": "mujoco", "viz": "views", "plots": "views"}  # module -> pip extra
 

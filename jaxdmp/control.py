@@ -51,7 +51,6 @@ from jaxdmp.geometry import (
     sphere_selection,
 )
 from jaxdmp.kinematics import take_static
-from jaxdmp.monitor import Obstacles
 from jaxdmp.orientation import (
     OrientationState,
     orientation_acceleration_kernel,
@@ -62,6 +61,7 @@ from jaxdmp.orientation import (
 )
 from jaxdmp.qp import PENALTY
 from jaxdmp.safety import DamperGains, distance_rows, safe_velocity_kernel
+from jaxdmp.world import Obstacles
 
 __all__ = [
     "ArmState",

@@ -29,17 +29,10 @@ from jaxdmp.arm import Arm, ArmKinematics, controller_fk, controller_kinematics
 from jaxdmp.control import ArmState, ControlConfig, Gains, arm_step, jacobian_times
 from jaxdmp.dmp import DMP
 from jaxdmp.geometry import Capsule
-from jaxdmp.monitor import (
-    Distances,
-    Monitor,
-    MonitorConfig,
-    Obstacles,
-    check_arm_inputs,
-    check_obstacles,
-    monitor_distances,
-)
+from jaxdmp.monitor import Distances, Monitor, MonitorConfig, check_arm_inputs, monitor_distances
 from jaxdmp.orientation import quat_from_matrix
 from jaxdmp.rollout import check_dmp_dimension, orientation_dmp_for
+from jaxdmp.world import Obstacles, check_obstacles
 
 __all__ = ["Command", "Controller", "ControllerState", "controller_state", "controller_step"]
 

@@ -33,9 +33,10 @@ import numpy as np
 
 from jaxdmp import solids
 from jaxdmp.geometry import Capsule
-from jaxdmp.monitor import MonitorConfig, Obstacles, monitor
-from jaxdmp.monitor import obstacles as _obstacle_set
+from jaxdmp.monitor import MonitorConfig, monitor
 from jaxdmp.superquadrics import surface_mesh
+from jaxdmp.world import Obstacles
+from jaxdmp.world import obstacles as _obstacle_set
 
 __all__ = ["ClosedLoopResult", "Report", "Scene", "closed_loop", "replay", "scene"]
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxdmp import _checks
 from jaxdmp.geometry import sphere
-from jaxdmp.monitor import Obstacles, obstacles
+from jaxdmp.world import Obstacles, obstacles
 
 __all__ = ["VoxelSpheres", "point_obstacles", "voxel_spheres"]
 

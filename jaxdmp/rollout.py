@@ -31,8 +31,9 @@ from jaxdmp.control import (
 )
 from jaxdmp.dmp import DMP, as_dmp, check_stable
 from jaxdmp.geometry import Capsule
-from jaxdmp.monitor import Obstacles, check_arm_inputs, check_obstacles, nonempty_obstacles
+from jaxdmp.monitor import check_arm_inputs
 from jaxdmp.orientation import quat_from_matrix
+from jaxdmp.world import Obstacles, check_obstacles, nonempty_obstacles
 
 __all__ = ["Scenario", "Trajectory", "rollout", "scenario"]
 

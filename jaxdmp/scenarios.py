@@ -57,8 +57,8 @@ import numpy as np
 
 from jaxdmp import _checks
 from jaxdmp.geometry import Capsule, separation_kernel
-from jaxdmp.monitor import Obstacles
 from jaxdmp.rollout import Scenario
+from jaxdmp.world import Obstacles
 
 __all__ = [
     "ARM_OBSTACLES",

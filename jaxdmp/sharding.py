@@ -44,8 +44,8 @@ from jaxdmp import _checks
 from jaxdmp.control import ControlConfig, Gains
 from jaxdmp.dmp import DMP
 from jaxdmp.geometry import Capsule
-from jaxdmp.monitor import Obstacles, check_obstacles
 from jaxdmp.rollout import Scenario, Trajectory, check_rollout_call, check_scenario, rollout
+from jaxdmp.world import Obstacles, check_obstacles
 
 __all__ = [
     "SCENARIO_AXIS",

@@ -24,8 +24,8 @@ STEPS, DT = 30, 0.01
 def _problem(inp, dtype, lo=0, hi=None):
     import jaxdmp
     from jaxdmp.control import gains
-    from jaxdmp.monitor import obstacles
     from jaxdmp.rollout import scenario
+    from jaxdmp.world import obstacles
 
     sl = slice(lo, hi)
     cast = {k: np.asarray(inp[k][sl], dtype) for k in ("x0", "goal", "goal_velocity", "centres",
@@ -52,8 +52,8 @@ def devices(inp, out_path):
     assert sharding.cpu_devices(4) == 4  # before any JAX computation: this process's count
     jax.config.update("jax_enable_x64", True)
     from jaxdmp.control import gains
-    from jaxdmp.monitor import obstacles
     from jaxdmp.rollout import scenario
+    from jaxdmp.world import obstacles
 
     out = {"device_count": jax.device_count()}
     mesh = sharding.scenario_mesh()

@@ -12,7 +12,8 @@ import sys
 
 import pytest
 
-from jaxdmp.cli import main, seed_loop_s
+from jaxdmp.cli import main
+from jaxdmp.seed import seed_loop_s
 
 SUBCOMMANDS = ("demo", "bench", "tune", "experiment", "interactive")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -49,8 +50,8 @@ def test_experiment_help_names_the_experiments():
     ((), "required"),
     (("nope",), "invalid choice"),
     (("demo", "--bogus"), "unrecognized arguments"),
-    (("tune", "--steps", "0"), "positive integer"),
-    (("tune", "--steps", "many"), "positive integer"),
+    (("tune", "--iterations", "0"), "positive integer"),
+    (("tune", "--iterations", "many"), "positive integer"),
     (("interactive", "--steps", "-3"), "positive integer"),
     (("interactive", "--no-view", "--html", "x.html"), "--html needs"),
     (("experiment",), "required"),
@@ -67,7 +68,7 @@ def test_bad_arguments_exit_2_with_a_message(args, message, capsys):
 
 
 def test_bad_argument_exit_status_of_the_process():
-    res = run("tune", "--steps", "0")
+    res = run("tune", "--iterations", "0")
     assert res.returncode == 2
     assert "positive integer" in res.stderr
 

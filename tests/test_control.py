@@ -15,8 +15,8 @@ import pytest
 import jaxdmp
 from jaxdmp.control import ControlConfig, gains
 from jaxdmp.field import BETA_PYDMP, GAMMA_PYDMP
-from jaxdmp.monitor import obstacles
 from jaxdmp.rollout import rollout, rollout_kernel, scenario
+from jaxdmp.world import obstacles
 from tests import oracles
 from tests.test_field import rodrigues_reference
 

@@ -6,14 +6,8 @@ import numpy as np
 import pytest
 
 import jaxdmp
-from jaxdmp.monitor import (
-    Monitor,
-    MonitorConfig,
-    Obstacles,
-    _monitor,
-    monitor,
-    obstacles,
-)
+from jaxdmp.monitor import Monitor, MonitorConfig, _monitor, monitor
+from jaxdmp.world import Obstacles, obstacles
 from tests import oracles
 
 RNG = np.random.default_rng(7)

@@ -22,8 +22,8 @@ import pytest
 import jaxdmp
 from jaxdmp import sharding
 from jaxdmp.control import gains
-from jaxdmp.monitor import obstacles
 from jaxdmp.rollout import rollout, scenario
+from jaxdmp.world import obstacles
 
 WORKER = Path(__file__).with_name("_sharding_worker.py")
 STEPS, DT = 30, 0.01  # as in the worker
