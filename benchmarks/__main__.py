@@ -2,9 +2,10 @@
 
     python -m benchmarks [--quick] [--out DIR] [--only NAME ...]
 
-Runs geometry, boxes, fk, table1, controller, rollouts, codegen, scaling, mujoco_loop and
-avoidance (or the ones named with --only), in this order, in this process (table1, controller
-and mujoco_loop start subprocesses of their own for process settings), and writes into DIR
+Runs geometry, boxes, fk, table1, controller, rollouts, codegen, compile_times, scaling,
+mujoco_loop and avoidance (or the ones named with --only), in this order, in this process
+(table1, controller, compile_times and mujoco_loop start subprocesses of their own), and writes
+into DIR
 (default benchmarks/results/):
     results.json  every figure, with the environment header (CPU, versions, float precision,
                   threads, load average) per benchmark and for the run;
@@ -23,8 +24,8 @@ import sys
 import time
 import traceback
 
-NAMES = ("geometry", "boxes", "fk", "table1", "controller", "rollouts", "codegen", "scaling",
-         "mujoco_loop", "avoidance")
+NAMES = ("geometry", "boxes", "fk", "table1", "controller", "rollouts", "codegen", "compile_times",
+         "scaling", "mujoco_loop", "avoidance")
 
 
 def _geometry(quick, out):
@@ -128,6 +129,13 @@ def _codegen(quick, out):
     return res, codegen.markdown(res)
 
 
+def _compile_times(quick, out):
+    from benchmarks import compile_times
+
+    res = compile_times.main(quick=quick)
+    return res, compile_times.markdown(res)
+
+
 def _scaling(quick, out):
     from benchmarks import scaling
 
@@ -151,7 +159,8 @@ def _avoidance(quick, out):
 
 RUNNERS = {"geometry": _geometry, "boxes": _boxes, "fk": _fk, "table1": _table1,
            "controller": _controller,
-           "rollouts": _rollouts, "codegen": _codegen, "scaling": _scaling,
+           "rollouts": _rollouts, "codegen": _codegen,
+           "compile_times": _compile_times, "scaling": _scaling,
            "mujoco_loop": _mujoco_loop, "avoidance": _avoidance}
 
 
