@@ -98,15 +98,20 @@ def measure(name: str, quick: bool) -> dict:
     t = time.perf_counter()
     jax.block_until_ready(fn(*args))
     row["first call s"] = time.perf_counter() - t
+    goal = GOALS_S.get(name)
+    row["goal s"] = goal
+    if name == "tune first step":
+        # Each call of `tune` builds and compiles its step again (no steady state to subtract):
+        # the goal is on the first call itself.
+        row["met"] = bool(row["first call s"] <= goal)
+        return row
     runs = []
-    for _ in range(3 if name in ("arm gradient", "tune first step") else 10):
+    for _ in range(3 if name == "arm gradient" else 10):
         t = time.perf_counter()
         jax.block_until_ready(fn(*args))
         runs.append(time.perf_counter() - t)
     row["run s"] = float(np.median(runs))
     row["first call - run s"] = row["first call s"] - row["run s"]
-    goal = GOALS_S.get(name)
-    row["goal s"] = goal
     row["met"] = None if goal is None else bool(row["first call - run s"] <= goal)
     return row
 
@@ -141,7 +146,8 @@ def markdown(res: dict) -> str:
         "the same function lowered and compiled apart first (then the caches cleared); "
         "run: the steady state (median). Goals (issue 19): arm rollout 64 x 300 forward "
         "<= 5 s, its gradient <= 20 s, point rollout <= 2 s, monitor <= 2 s, tune's first "
-        "step <= 25 s (first call - run). With `jaxdmp.enable_compilation_cache()` (the CLI's "
+        "step <= 25 s (first call - run; for tune, whose every call compiles its step "
+        "again, the first call). With `jaxdmp.enable_compilation_cache()` (the CLI's "
         "default) a second process compiles none of them."])
 
 
