@@ -16,7 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 # Modules whose public functions carry `>>>` examples (the most used entry points).
-DOCTEST_MODULES = ("jaxdmp.geometry", "jaxdmp.dmp", "jaxdmp.kinematics", "jaxdmp.monitor")
+DOCTEST_MODULES = ("jaxdmp.geometry", "jaxdmp.dmp", "jaxdmp.kinematics", "jaxdmp.world")
 
 
 @pytest.fixture(scope="module")
