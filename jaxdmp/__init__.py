@@ -76,8 +76,9 @@ __all__ = [
     "Scenario", "Trajectory", "rollout", "scenario",
 ]
 
-# (`jaxdmp.monitor` and `jaxdmp.rollout` are the functions; their modules:
-# `import jaxdmp.monitor as M`.)
+# (`jaxdmp.monitor` and `jaxdmp.rollout` are the functions, which shadow their modules'
+# attributes, so `import jaxdmp.rollout as R` binds the function too; the modules:
+# `importlib.import_module("jaxdmp.rollout")`.)
 _NAMESPACES = (
     "arm",
     "boxes",

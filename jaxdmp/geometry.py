@@ -700,8 +700,9 @@ def _scaled_separation(x: Capsule, y: Capsule) -> Separation:
     d, px, py, n = separation_components(scaled(x.a), scaled(x.b), x.radius * down,
                                          scaled(y.a), scaled(y.b), y.radius * down,
                                          barriers=True)
-    out = lambda v, f: stack(tuple(materialize(u * f) for u in v))  # noqa: E731
-    return Separation(materialize(d * up), out(px, up), out(py, up), out(n, 1.0))
+    once = lambda v: tuple(materialize(u) for u in v)  # noqa: E731
+    return stacked_separation((materialize(d * up), once(u * up for u in px),
+                               once(u * up for u in py), once(n)))
 
 
 _separation_jit = jax.jit(lambda x, y: _scaled_separation(*_prepare(x, y)))

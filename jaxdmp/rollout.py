@@ -433,16 +433,17 @@ def _check_arm_axes(start, goal, obstacles_batch) -> None:
                f"{goal[-1]})" if len(goal) == 2 and n_arms == 1 else ""))
     batch = start[:-2]
     # (The goal and the base may add scenes: the step broadcasts them.)
-    for name, shape in [("scenario.obstacles", obstacles_batch)]:
-        full = _checks.broadcast_named(("scenario.start", batch), (name, shape))
-        if tuple(full) != tuple(batch):
-            raise ValueError(
-                f"{name} batch shape {tuple(shape)} adds scenes the start lacks: scenario.start "
-                f"{start} is (..., A, dof) with batch {tuple(batch)} and A = {n_arms} arms; for "
-                f"{tuple(full)} scenes of {n_arms} arm(s) give the start that batch "
-                f"(np.broadcast_to(start, {(*full, n_arms, start[-1])}))"
-                + (f", for {n_arms} scenes of one arm shape ({n_arms}, 1, {start[-1]})"
-                   if n_arms > 1 and not batch else ""))
+    full = _checks.broadcast_named(("scenario.start", batch),
+                                   ("scenario.obstacles", obstacles_batch))
+    if tuple(full) != tuple(batch):
+        raise ValueError(
+            f"scenario.obstacles batch shape {tuple(obstacles_batch)} adds scenes the start "
+            f"lacks: scenario.start "
+            f"{start} is (..., A, dof) with batch {tuple(batch)} and A = {n_arms} arms; for "
+            f"{tuple(full)} scenes of {n_arms} arm(s) give the start that batch "
+            f"(np.broadcast_to(start, {(*full, n_arms, start[-1])}))"
+            + (f", for {n_arms} scenes of one arm shape ({n_arms}, 1, {start[-1]})"
+               if n_arms > 1 and not batch else ""))
 
 
 def without_empty_world(sc: Scenario) -> Scenario:
