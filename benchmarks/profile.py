@@ -1,6 +1,7 @@
 """Where a rollout step's time goes: XLA:CPU kernel times attributed to source lines.
 
     python -m benchmarks.profile arm|point [--grad] [--steps N] [--top K] [--avoidance A]
+                                           [--compile]
 
 Runs one profiled call of a compiled rollout (1024 Gen3 arms x 16 spheres, whole-arm; or
 8192 point DMPs x 16 spheres), reads the kernel times from JAX's profiler trace, and
@@ -11,6 +12,12 @@ lines, per step. Profiling adds overhead: read the shares, not the absolute time
 This is how the controller's reverse-mode hot spots were found: reduces over small axes (the
 transposes of broadcasts) and pads (the transposes of slices of stacked arrays) that XLA:CPU
 runs as slow kernels.
+
+`--compile`: where the compile time goes instead. XLA:CPU compiles each kernel through LLVM,
+so its cost follows the kernels' count and size: each kernel is weighed by the lines of the
+LLVM IR that XLA emits for it (dumped with `--xla_dump_to`), attributed to source lines the
+same way. This found the FK fused into every consumer of the link endpoints in the backward
+pass (the barrier in `arm.controller_kinematics`).
 """
 
 from __future__ import annotations
@@ -89,6 +96,17 @@ def attribute(hlo: str, kernel_us: dict) -> collections.Counter:
     return out
 
 
+def ir_sizes(dump_dir: str) -> dict:
+    """Kernel name -> lines of its unoptimised LLVM IR, for the dumped module with the most
+    kernels (the compiled rollout)."""
+    by_module = collections.defaultdict(dict)
+    for path in glob.glob(f"{dump_dir}/*_kernel_module.ir-no-opt.ll"):
+        module, rest = os.path.basename(path).split(".", 1)[1].split(".", 1)
+        with open(path) as f:
+            by_module[module][rest.rsplit("_kernel_module", 1)[0]] = sum(1 for _ in f)
+    return max(by_module.values(), key=len) if by_module else {}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("kind", choices=("arm", "point"))
@@ -97,7 +115,11 @@ def main(argv=None) -> int:
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--avoidance", choices=("safe", "push", "ee"), default="safe",
                    help="the arm's controller (ControlConfig.avoidance)")
+    p.add_argument("--compile", action="store_true",
+                   help="weigh kernels by their LLVM IR size (compile cost), not their time")
     a = p.parse_args(argv)
+    if a.compile:
+        return _compile_profile(a)
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + " --xla_cpu_enable_xprof_traceme=true").strip()
     import jax
@@ -125,6 +147,33 @@ def main(argv=None) -> int:
     print("### top source lines, us per step")
     for (direction, src), us in attribute(hlo, kernel_us).most_common(a.top):
         print(f"{us * per:9.1f}  {direction} {src}")
+    return 0
+
+
+def _compile_profile(a) -> int:
+    import time
+
+    with tempfile.TemporaryDirectory() as d:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                                   + f" --xla_dump_to={d} --xla_dump_hlo_module_re=jit_").strip()
+        t = time.perf_counter()
+        compiled, _ = _compiled(a.kind, a.grad, a.steps, a.avoidance)
+        seconds = time.perf_counter() - t
+        sizes = ir_sizes(d)
+    hlo = compiled.as_text()
+    total = sum(sizes.values())
+    split = collections.Counter()
+    for (direction, _), n in attribute(hlo, sizes).items():
+        split[direction] += n
+    print(f"### compile cost ({a.kind}, {'gradient' if a.grad else 'forward'}): lowering + "
+          f"compilation {seconds:.1f} s, {len(sizes)} kernels, {total} lines of LLVM IR "
+          f"(forward {split['fwd']:.0f}, backward {split['bwd']:.0f})")
+    print("### top kernels, IR lines")
+    for k, n in collections.Counter(sizes).most_common(a.top):
+        print(f"{n:9d}  {k}")
+    print("### top source lines, IR lines (a custom_vjp's rules count at its call)")
+    for (direction, src), n in attribute(hlo, sizes).most_common(a.top):
+        print(f"{n:9.0f}  {direction} {src}")
     return 0
 
 

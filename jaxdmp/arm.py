@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdmp import _checks, robots
+from jaxdmp._fusion import materialize
 from jaxdmp._vec import split
 from jaxdmp.geometry import Capsule, as_capsule, separation
 from jaxdmp.kinematics import (
@@ -392,6 +393,10 @@ def controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
     ends = [tuple(jnp.stack([linear_combination(comps[f][i], (*e[k], 1))  # T_f applied to e[k]
                              for k, f in enumerate(arm.link_frames)], axis=-1)
                   for i in range(3)) for e in (la, lb)]
+    # The endpoints computed once, as arrays: without the barrier XLA:CPU fused the FK into
+    # every consumer of the backward pass (the self pairs' gradient alone compiled 17 s, 3 s
+    # with it; `benchmarks.compile_times`).
+    ends = [tuple(materialize(v) for v in e) for e in ends]
     radius = jnp.broadcast_to(local.radius, ends[0][0].shape)
     return ControlKinematics(
         x, ee_cols, ends[0], ends[1], radius,
