@@ -160,10 +160,10 @@ def _compile_profile(a) -> int:
         compiled, _ = _compiled(a.kind, a.grad, a.steps, a.avoidance)
         seconds = time.perf_counter() - t
         sizes = ir_sizes(d)
-    hlo = compiled.as_text()
+    lines = attribute(compiled.as_text(), sizes)
     total = sum(sizes.values())
     split = collections.Counter()
-    for (direction, _), n in attribute(hlo, sizes).items():
+    for (direction, _), n in lines.items():
         split[direction] += n
     print(f"### compile cost ({a.kind}, {'gradient' if a.grad else 'forward'}): lowering + "
           f"compilation {seconds:.1f} s, {len(sizes)} kernels, {total} lines of LLVM IR "
@@ -172,7 +172,7 @@ def _compile_profile(a) -> int:
     for k, n in collections.Counter(sizes).most_common(a.top):
         print(f"{n:9d}  {k}")
     print("### top source lines, IR lines (a custom_vjp's rules count at its call)")
-    for (direction, src), n in attribute(hlo, sizes).most_common(a.top):
+    for (direction, src), n in lines.most_common(a.top):
         print(f"{n:9.0f}  {direction} {src}")
     return 0
 

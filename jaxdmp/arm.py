@@ -394,8 +394,8 @@ def controller_kinematics(arm, q, base, comps=None) -> ControlKinematics:
                              for k, f in enumerate(arm.link_frames)], axis=-1)
                   for i in range(3)) for e in (la, lb)]
     # The endpoints computed once, as arrays: without the barrier XLA:CPU fused the FK into
-    # every consumer of the backward pass (the self pairs' gradient alone compiled 17 s, 3 s
-    # with it; `benchmarks.compile_times`).
+    # every consumer of the backward pass (the 64 x 300 arm gradient's first call 270 s,
+    # 141 s with it: `benchmarks.compile_times`; found with `benchmarks.profile --compile`).
     ends = [tuple(materialize(v) for v in e) for e in ends]
     radius = jnp.broadcast_to(local.radius, ends[0][0].shape)
     return ControlKinematics(
